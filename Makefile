@@ -1,0 +1,28 @@
+# Two entry points: `make demo` (the main job on its embedded default) and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+LFC    := $(VENV)/bin/lfc
+
+.PHONY: demo test venv-run venv-dev clean
+
+$(VENV)/.run-stamp: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q -e .
+	touch $@
+
+$(VENV)/.dev-stamp: $(VENV)/.run-stamp
+	$(PY) -m pip install -q -e '.[dev,train]'
+	touch $@
+
+venv-run: $(VENV)/.run-stamp
+venv-dev: $(VENV)/.dev-stamp
+
+demo: venv-run
+	OPENBLAS_NUM_THREADS=1 $(LFC) demo
+
+test: venv-dev
+	OPENBLAS_NUM_THREADS=1 $(PY) -m pytest
+
+clean:
+	rm -rf $(VENV) out
