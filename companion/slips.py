@@ -94,8 +94,12 @@ class OperatorModel:
     opposite_share: float = 0.5
     """P(a wrong-key slip goes to the opposite key | the key has neighbours); else to a neighbour.
     UP/DOWN have no neighbours among the correction keys, so their slips always go opposite."""
-    repress_prob: float = 0.9
-    """P(a wrong-key slip is followed by a quick re-press of the intended key); else it stays."""
+    repress_prob: float = 0.95
+    """P(a wrong-key slip is followed by a quick re-press of the intended key); else it stays.
+    An uncorrected slip looks exactly like a clean press to any filter, so its share
+    slip_rate * (1 - double_press_share) * (1 - repress_prob) (0.7 % of presses by default)
+    bounds the accuracy a filter can reach; the paper's 98.9 % test accuracy (Table 3) needs it
+    near 1 %."""
     repress_gap_median_s: float = 0.2
     """Median time from the wrong key to the re-press of the intended key, s."""
     repress_gap_sigma: float = 0.3

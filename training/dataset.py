@@ -1,0 +1,181 @@
+"""A seeded generative model of a person correcting a flying drone with the six keys (paper III.A).
+
+The paper trains its correction filter on 288 recorded human key presses (III.A, Table 3), which
+are not public. This module draws data of the same form from a documented model, so that the
+filter can be trained, tested on fresh data and reproduced from a seed.
+
+The model, per *correction burst* (what a person does while watching one stretch of flight):
+
+1. An intended key is drawn from `key_weights` (the teaching task of DESIGN.md: from a low start
+   to a high, far target through two gates, so climbing and moving forward/sideways dominate).
+2. With probability `combo_prob` the correction is a quick intended *combination* of two keys,
+   one per hand (an arrow key and a letter key, e.g. UP then W): the second key is pressed
+   `combo_gap` ~ U[combo_gap_min_s, combo_gap_max_s] after the last press of the first. These
+   gaps overlap the re-press gaps of slips, so the interval alone cannot decide.
+3. Every intended press goes through `OperatorModel.realise` (companion/slips.py): slips to a
+   neighbouring or the opposite key on the same hand, usually followed by a quick re-press of
+   the intended key, double presses, and now and then an uncorrected slip. A person fixes a slip
+   before going on, so the next intended press follows the last press of the previous one.
+4. With probability `follow_prob` the burst goes on with a deliberate follow-up correction (any
+   key, the same one included) `followup_base_s + reaction time` after the last press (the person
+   watches the drone respond, then reacts), else the burst ends.
+5. Bursts are separated by more than the interval cap, so the last press of a burst has "no next
+   key" (features use the cap as its interval; companion/filter.py holds keys the same way).
+
+One sample = one actual press: (key, next key within the burst, seconds between) -> meant (1) or
+not (0), with the features of `companion.filter.features` (the run-time code, so both sides agree).
+
+What makes the classes separable for most samples: slips stay on one hand and re-presses come
+within `repress_gap_max_s`, double presses repeat the key within `double_gap_max_s`, and
+deliberate follow-ups come later than both. What does not: an uncorrected slip looks like a clean
+press (about slip_rate * (1 - double_press_share) * (1 - repress_prob) of intended presses); it
+caps the reachable accuracy near 99 % with the defaults.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.filter import INTERVAL_CAP_S, N_FEATURES, features
+from companion.keys import Key
+from companion.slips import LEFT_HAND, RIGHT_HAND, OperatorModel, Press
+
+DEFAULT_KEY_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+"""P(intended key), order Key 1..6 (UP, DOWN, W, S, A, D)."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Every parameter of the data model; times in seconds, probabilities in [0, 1]."""
+
+    n_samples: int = 288
+    """Number of samples (presses); the paper's data set has 288 (III.A)."""
+    operator: OperatorModel = field(default_factory=OperatorModel)
+    """How intended presses come out (slips, re-presses, double presses): companion/slips.py."""
+    key_weights: tuple[float, ...] = DEFAULT_KEY_WEIGHTS
+    """Relative frequency of each intended key, order Key 1..6."""
+    combo_prob: float = 0.2
+    """P(a correction is a quick intended two-key combination, one key per hand)."""
+    combo_gap_min_s: float = 0.25
+    combo_gap_max_s: float = 0.7
+    """The second key of a combination follows the first after U[min, max] s."""
+    follow_prob: float = 0.25
+    """P(a burst goes on with a deliberate follow-up correction within the hold window)."""
+    followup_base_s: float = 0.35
+    """A follow-up comes followup_base_s + a reaction time after the last press, s."""
+    interval_cap_s: float = INTERVAL_CAP_S
+    """Interval cap, s: later next keys count as "no next key" (the filter's hold timeout)."""
+
+    def __post_init__(self) -> None:
+        if self.n_samples < 1:
+            raise ValueError(f"n_samples must be >= 1, got {self.n_samples}")
+        if len(self.key_weights) != 6 or min(self.key_weights) < 0 or sum(self.key_weights) <= 0:
+            raise ValueError(f"key_weights must be 6 non-negative weights, got {self.key_weights!r}")
+        for name in ("combo_prob", "follow_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not 0.0 < self.combo_gap_min_s <= self.combo_gap_max_s < self.interval_cap_s:
+            raise ValueError("need 0 < combo_gap_min_s <= combo_gap_max_s < interval_cap_s")
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Samples as arrays: X [n, 13] float32 features, y [n] 1.0 = meant; the raw columns too.
+
+    next_key is 0 for "no next key"; interval_s is the capped interval (the cap when none);
+    kind names the press's origin: clean, double, slip, repressed (the re-press after a slip),
+    uncorrected (a slip left alone).
+    """
+
+    X: np.ndarray
+    y: np.ndarray
+    key: np.ndarray
+    next_key: np.ndarray
+    interval_s: np.ndarray
+    kind: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.y)
+
+    def subset(self, idx: np.ndarray) -> "Dataset":
+        """The samples at positions idx."""
+        return Dataset(*(getattr(self, f)[idx] for f in ("X", "y", "key", "next_key", "interval_s", "kind")))
+
+
+def _kind(intended: Key, presses: list[Press]) -> list[str]:
+    if len(presses) == 1:
+        return ["clean" if presses[0].meant else "uncorrected"]
+    return ["double", "clean"] if presses[0].key == intended else ["slip", "repressed"]
+
+
+class DataModel:
+    """Draws bursts of presses and samples from a DatasetConfig, seeded (`random_state`)."""
+
+    def __init__(self, config: DatasetConfig | None = None, random_state: int = 0) -> None:
+        self.config = config or DatasetConfig()
+        self.random_state = random_state
+
+    def _key(self, rng: np.random.Generator, among: tuple[Key, ...] = tuple(Key)) -> Key:
+        w = np.array([self.config.key_weights[int(k) - 1] for k in among], dtype=float)
+        return among[int(rng.choice(len(among), p=w / w.sum()))]
+
+    def burst(self, rng: np.random.Generator, t0_s: float = 0.0) -> list[tuple[Press, str]]:
+        """One correction burst: the actual presses (time-ordered) with their origin kind."""
+        cfg, op = self.config, self.config.operator
+        out: list[tuple[Press, str]] = []
+        t = t0_s
+        while True:
+            first = self._key(rng)
+            intended = [first]
+            if rng.random() < cfg.combo_prob:
+                intended.append(self._key(rng, RIGHT_HAND if first in LEFT_HAND else LEFT_HAND))
+            for i, key in enumerate(intended):
+                if i > 0:
+                    t = out[-1][0].t_s + rng.uniform(cfg.combo_gap_min_s, cfg.combo_gap_max_s)
+                presses = op.realise(key, t, rng)
+                out.extend(zip(presses, _kind(key, presses)))
+            if rng.random() >= cfg.follow_prob:
+                return out
+            t = out[-1][0].t_s + cfg.followup_base_s + op.reaction_time(rng)
+
+    def sample(self, n: int | None = None) -> Dataset:
+        """n samples (default config.n_samples), the same for the same random_state."""
+        n = self.config.n_samples if n is None else int(n)
+        cap = self.config.interval_cap_s
+        rng = np.random.default_rng(self.random_state)
+        X = np.zeros((n, N_FEATURES), dtype=np.float32)
+        y = np.zeros(n)
+        key = np.zeros(n, dtype=np.int64)
+        next_key = np.zeros(n, dtype=np.int64)
+        interval = np.zeros(n)
+        kind = np.empty(n, dtype=object)
+        i = 0
+        while i < n:
+            burst = self.burst(rng)
+            for j, (press, origin) in enumerate(burst):
+                if i >= n:
+                    break
+                nxt, dt = (burst[j + 1][0].key, burst[j + 1][0].t_s - press.t_s) if j + 1 < len(burst) else (None, None)
+                if dt is not None and dt > cap:
+                    nxt, dt = None, None
+                X[i] = features(press.key, nxt, dt, cap_s=cap)
+                y[i] = 1.0 if press.meant else 0.0
+                key[i], next_key[i] = int(press.key), int(nxt) if nxt is not None else 0
+                interval[i] = cap if dt is None else dt
+                kind[i] = origin
+                i += 1
+        return Dataset(X, y, key, next_key, interval, kind.astype(str))
+
+
+def make_dataset(n: int = 288, random_state: int = 0, config: DatasetConfig | None = None) -> Dataset:
+    """Convenience: `DataModel(config, random_state).sample(n)`."""
+    return DataModel(config, random_state).sample(n)
+
+
+def split_indices(n: int, random_state: int = 0, fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random train/val/test positions, 70/15/15 as in III.A (288 -> 202/43/43)."""
+    perm = np.random.default_rng(random_state).permutation(n)
+    n_train = int(round(fractions[0] * n))
+    n_val = (n - n_train) // 2 if fractions[1] == fractions[2] else int(round(fractions[1] * n))
+    return perm[:n_train], perm[n_train:n_train + n_val], perm[n_train + n_val:]

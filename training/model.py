@@ -1,0 +1,189 @@
+"""The 13-(5-4-3)-1 correction-filter network with SAE pre-training (paper III.A, Fig. 2, Table 3).
+
+- Preprocessing (III.A): PCA then normalisation, both fitted on the training split only. PCA is a
+  full 13x13 rotation (the one-hot blocks make one direction constant), and one common scale
+  normalises the scores (see `fit_pca`). Targets
+  are 0/1 labels (1 = meant), already normalised to [0, 1]. The preprocessing is a fixed layer
+  of the torch module, so the ONNX export carries it inside the graph.
+- Network: fully connected 13 -> 5 -> 4 -> 3 -> 1, tanh hidden units, sigmoid output =
+  P(the press was meant).
+- Training: stacked-autoencoder layer-wise pre-training (each hidden layer learns to reconstruct
+  its input, tied to nothing), then fine-tuning of the whole stack with binary cross-entropy,
+  Adam, mini-batches, at most `max_epochs` = 200 (III.A). Weight decay (L2) keeps the
+  solution simple enough to generalise from 202 samples; the last epoch's weights are kept
+  (selecting on a 43-sample validation split stopped too early: `fit(select_on="val")` does it).
+
+Like a scikit-learn estimator: parameters in `__init__`, learned state ends in `_`, `fit` then
+`predict`; seeded by `random_state`, single-threaded, deterministic.
+"""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from companion.filter import N_FEATURES
+
+
+class Preprocess(nn.Module):
+    """z = ((x - mean) @ components.T) * scale: PCA then per-component normalisation (III.A)."""
+
+    def __init__(self, mean: np.ndarray, components: np.ndarray, scale: np.ndarray) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
+        self.register_buffer("components_t", torch.tensor(components.T.copy(), dtype=torch.float32))
+        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) @ self.components_t) * self.scale
+
+
+class FilterNet(nn.Module):
+    """Preprocess -> 13-(5-4-3)-1 fully connected, tanh hidden, sigmoid output [N, 1]."""
+
+    def __init__(self, preprocess: Preprocess, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.preprocess = preprocess
+        sizes = (N_FEATURES, *hidden)
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.out = nn.Linear(sizes[-1], 1)
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.preprocess(x)
+        for layer in self.hidden:
+            h = torch.tanh(layer(h))
+        return self.out(h)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(x))
+
+
+def fit_pca(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PCA of the rows of X, then normalisation: (mean, components [13, 13] rows, scale [13]).
+
+    The normalisation is one common scale, 1 / the standard deviation of the first principal
+    component, for every component: it keeps PCA's geometry, so that the near-empty directions
+    of rare key pairs are not blown up to unit variance (per-component whitening generalised
+    worse from 202 samples). Component signs are fixed (largest entry positive): deterministic.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    mean = X.mean(axis=0)
+    _, s, vt = np.linalg.svd(X - mean, full_matrices=True)
+    sign = np.sign(vt[np.arange(len(vt)), np.abs(vt).argmax(axis=1)])
+    vt = vt * sign[:, None]
+    std0 = s[0] / np.sqrt(max(len(X) - 1, 1)) if len(s) and s[0] > 0 else 1.0
+    return mean, vt, np.full(len(vt), 1.0 / std0)
+
+
+class SAEFilterClassifier:
+    """The paper's correction filter as an estimator: fit(X, y) on [N, 13] features, y 1 = meant."""
+
+    def __init__(self, hidden: tuple[int, ...] = (5, 4, 3), pretrain: bool = True, pretrain_epochs: int = 100,
+                 max_epochs: int = 200, learning_rate: float = 0.05, pretrain_learning_rate: float = 0.01,
+                 batch_size: int = 16, weight_decay: float = 1e-2, random_state: int = 0) -> None:
+        if max_epochs > 200:
+            raise ValueError(f"max_epochs must be <= 200 (paper III.A), got {max_epochs}")
+        self.hidden = tuple(hidden)
+        self.pretrain = pretrain
+        self.pretrain_epochs = pretrain_epochs
+        self.max_epochs = max_epochs
+        self.learning_rate = learning_rate
+        self.pretrain_learning_rate = pretrain_learning_rate
+        self.batch_size = batch_size
+        self.weight_decay = weight_decay
+        self.random_state = random_state
+
+    # -- fitting -----------------------------------------------------------------------------
+    def _batches(self, n: int, gen: torch.Generator):
+        perm = torch.randperm(n, generator=gen)
+        return [perm[i:i + self.batch_size] for i in range(0, n, self.batch_size)]
+
+    def _pretrain(self, Z: torch.Tensor, gen: torch.Generator) -> list[list[float]]:
+        """Stacked-autoencoder layer-wise pre-training of the hidden layers; loss curves per layer."""
+        curves = []
+        h = Z
+        for layer in self.net_.hidden:
+            decoder = nn.Linear(layer.out_features, layer.in_features)
+            params = list(layer.parameters()) + list(decoder.parameters())
+            opt = torch.optim.Adam(params, lr=self.pretrain_learning_rate)
+            curve = []
+            for _ in range(self.pretrain_epochs):
+                for idx in self._batches(len(h), gen):
+                    opt.zero_grad()
+                    loss = nn.functional.mse_loss(decoder(torch.tanh(layer(h[idx]))), h[idx])
+                    loss.backward()
+                    opt.step()
+                with torch.no_grad():
+                    curve.append(float(nn.functional.mse_loss(decoder(torch.tanh(layer(h))), h)))
+            curves.append(curve)
+            with torch.no_grad():
+                h = torch.tanh(layer(h))
+        return curves
+
+    def fit(self, X: np.ndarray, y: np.ndarray, eval_sets: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+            select_on: str | None = None) -> "SAEFilterClassifier":
+        """Fit PCA/normalisation and the network on (X, y); eval_sets are only scored per epoch.
+
+        The epoch with the lowest loss on eval_sets[select_on] is kept (if given).
+        """
+        X, y = _check_xy(X, y)
+        eval_sets = {k: _check_xy(*v) for k, v in (eval_sets or {}).items()}
+        torch.set_num_threads(1)
+        torch.manual_seed(self.random_state)
+        gen = torch.Generator().manual_seed(self.random_state)
+        self.pca_mean_, self.pca_components_, self.scale_ = fit_pca(X)
+        self.net_ = FilterNet(Preprocess(self.pca_mean_, self.pca_components_, self.scale_), self.hidden)
+        xt, yt = torch.from_numpy(X), torch.from_numpy(y)[:, None]
+        evals = {k: (torch.from_numpy(a), torch.from_numpy(b)[:, None]) for k, (a, b) in eval_sets.items()}
+        self.pretrain_history_ = []
+        if self.pretrain:
+            with torch.no_grad():
+                z = self.net_.preprocess(xt)
+            self.pretrain_history_ = self._pretrain(z, gen)
+        opt = torch.optim.Adam(self.net_.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
+        bce = nn.functional.binary_cross_entropy_with_logits
+        self.history_ = {"train": [], **{k: [] for k in evals}}
+        self.mse_history_ = {"train": [], **{k: [] for k in evals}}
+        best, best_state, self.best_epoch_ = np.inf, None, 0
+        for epoch in range(1, self.max_epochs + 1):
+            self.net_.train()
+            for idx in self._batches(len(xt), gen):
+                opt.zero_grad()
+                bce(self.net_.logits(xt[idx]), yt[idx]).backward()
+                opt.step()
+            self.net_.eval()
+            with torch.no_grad():
+                for name, (a, b) in {"train": (xt, yt), **evals}.items():
+                    logits = self.net_.logits(a)
+                    self.history_[name].append(float(bce(logits, b)))
+                    self.mse_history_[name].append(float(((torch.sigmoid(logits) - b) ** 2).mean()))
+            score = self.history_[select_on][-1] if select_on in evals else self.history_["train"][-1]
+            if score < best - 1e-7:
+                best, best_state, self.best_epoch_ = score, copy.deepcopy(self.net_.state_dict()), epoch
+        if best_state is not None:
+            self.net_.load_state_dict(best_state)
+        self.net_.eval()
+        self.n_epochs_ = self.max_epochs
+        return self
+
+    # -- prediction --------------------------------------------------------------------------
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """[N, 13] -> [N] P(meant)."""
+        with torch.no_grad():
+            return self.net_(torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))).numpy().reshape(-1)
+
+    def predict(self, X: np.ndarray, threshold: float = 0.5) -> np.ndarray:
+        """[N, 13] -> [N] bool, True = meant."""
+        return self.predict_proba(X) >= threshold
+
+
+def _check_xy(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    y = np.ascontiguousarray(y, dtype=np.float32).reshape(-1)
+    if X.ndim != 2 or X.shape[1] != N_FEATURES or len(X) != len(y):
+        raise ValueError(f"need X [N, {N_FEATURES}] and y [N], got {X.shape} and {y.shape}")
+    if not np.all(np.isfinite(X)) or not np.all((y == 0) | (y == 1)):
+        raise ValueError("X must be finite and y must be 0/1 labels")
+    return X, y
