@@ -1,0 +1,148 @@
+"""The vehicle's MAVLink 2 UDP endpoint: connection strings, peers, datagram parsing, counters.
+
+Supported connection strings (pymavlink syntax):
+  udpout:HOST:PORT  send to HOST:PORT (PX4's default towards the offboard computer,
+                    udpout:127.0.0.1:14540) from an ephemeral port, and answer whoever
+                    sends to that port;
+  udpin:HOST:PORT   (or udp:HOST:PORT) listen on HOST:PORT and answer whoever sends.
+Every datagram goes to the fixed destination (udpout) and to every address heard from
+in the last PEER_TIMEOUT_S (at most MAX_PEERS).
+
+Each datagram is parsed on its own with pymavlink's `parse_buffer` (robust mode): a frame
+cut by the datagram's end is counted as truncated, never glued to the next datagram.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import struct
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK_DIALECT", "common")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+PEER_TIMEOUT_S = 10.0  # wall time after which a silent peer is no longer sent to
+MAX_PEERS = 8
+MAX_DATAGRAM = 65535
+
+
+class LinkError(ValueError):
+    """A connection string the mock cannot serve, or a socket that cannot be opened."""
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """'udpout:127.0.0.1:14540' -> ('udpout', '127.0.0.1', 14540); raises LinkError."""
+    parts = url.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp"):
+        raise LinkError(f"unsupported MAVLink URL {url!r}: use udpout:HOST:PORT or udpin:HOST:PORT")
+    kind, host, port_text = parts
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkError(f"bad port in {url!r}") from None
+    if not 0 <= port <= 65535 or (kind == "udpout" and port == 0):
+        raise LinkError(f"port out of range in {url!r}")
+    return ("udpin" if kind == "udp" else kind), host or "0.0.0.0", port
+
+
+class UdpLink:
+    """A non-blocking UDP socket with a fixed destination (udpout) and learned peers."""
+
+    def __init__(self, url: str) -> None:
+        kind, host, port = parse_url(url)
+        self.url = url
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port) if kind == "udpin" else ("0.0.0.0", 0))
+        except OSError as err:
+            self.sock.close()
+            raise LinkError(f"cannot bind {url!r}: {err}") from None
+        self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
+        self.destination = (socket.gethostbyname(host), port) if kind == "udpout" else None
+        self.peers: dict[tuple[str, int], float] = {}
+        self.tx_datagrams = 0
+        self.tx_errors = 0
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """(host, port) the socket is bound to."""
+        return self.sock.getsockname()
+
+    def targets(self) -> list[tuple[str, int]]:
+        """Where the next datagram goes: the fixed destination and the live peers."""
+        now = time.monotonic()
+        for addr in [a for a, seen in self.peers.items() if now - seen > PEER_TIMEOUT_S]:
+            del self.peers[addr]
+        out = [] if self.destination is None else [self.destination]
+        out.extend(a for a in self.peers if a != self.destination)
+        return out
+
+    def send(self, data: bytes) -> None:
+        """Send one datagram to every target; socket errors are counted, never raised."""
+        for addr in self.targets():
+            try:
+                self.sock.sendto(data, addr)
+                self.tx_datagrams += 1
+            except OSError:
+                self.tx_errors += 1
+
+    def receive(self, limit: int = 512) -> list[tuple[bytes, tuple[str, int]]]:
+        """Drain up to `limit` waiting datagrams; remembers each sender as a peer."""
+        out = []
+        now = time.monotonic()
+        for _ in range(limit):
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
+                continue
+            if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+                del self.peers[min(self.peers, key=self.peers.get)]
+            self.peers[addr] = now
+            out.append((data, addr))
+        return out
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+
+class Parser:
+    """Datagram -> MAVLink messages, counting what it rejects (into a shared counters dict)."""
+
+    def __init__(self, counters: dict[str, int]) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self.counters = counters
+
+    def parse(self, data: bytes) -> list:
+        """All good messages of one datagram; bad bytes, CRCs, unknown ids and cut frames are counted."""
+        mav, c = self._mav, self.counters
+        c["rx_datagrams"] += 1
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except (mavlink.MAVError, struct.error, ValueError, IndexError, TypeError, UnicodeDecodeError):
+            c["rx_undecodable"] += 1
+            msgs = []
+        if mav.buf_len() > 0:
+            c["rx_truncated"] += 1
+        mav.buf, mav.buf_index = bytearray(), 0
+        good = []
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink.MAVLINK_MSG_ID_BAD_DATA:
+                reason = str(getattr(msg, "reason", ""))
+                c["rx_bad_crc" if "CRC" in reason else "rx_bad_prefix" if "prefix" in reason
+                  else "rx_bad_frame"] += 1
+            elif msg_id == mavlink.MAVLINK_MSG_ID_UNKNOWN:
+                c["rx_unknown_msg"] += 1
+            else:
+                good.append(msg)
+        return good
