@@ -1,0 +1,151 @@
+"""Commander rules, frames and setpoint decoding, without sockets."""
+import itertools
+import math
+
+import pytest
+
+from sitl_mock.commander import (ACCEPTED, DENIED, IN_AIR, ON_GROUND, TEMPORARILY_REJECTED, Commander, Mode)
+from sitl_mock.controller import Setpoint
+from sitl_mock.frames import enu_to_ned, euler_zyx, ned_to_enu, quat_enu_flu_to_ned_frd, yaw_enu_to_ned
+from sitl_mock.link import mavlink
+from sitl_mock.params import ParamStore
+from sitl_mock.physics import hover_state
+from sitl_mock.vehicle import setpoint_from_mavlink
+
+SP = Setpoint(pos_enu_m=(0.0, 0.0, 4.0))
+
+
+def _stream(cmd, t0, t1, hz=20.0):
+    t = t0
+    while t < t1:
+        cmd.on_setpoint(t, SP)
+        t += 1.0 / hz
+    return t
+
+
+def test_that_offboard_needs_a_one_second_stream():
+    cmd = Commander(ParamStore())
+    assert cmd.request_mode(0.0, Mode.OFFBOARD) == TEMPORARILY_REJECTED
+    t = _stream(cmd, 0.0, 0.5)
+    assert cmd.request_mode(t, Mode.OFFBOARD) == TEMPORARILY_REJECTED
+    t = _stream(cmd, t, 1.1)
+    assert cmd.request_mode(t, Mode.OFFBOARD) == ACCEPTED and cmd.mode is Mode.OFFBOARD
+
+
+def test_that_a_stream_slower_than_2_hz_does_not_count():
+    cmd = Commander(ParamStore())
+    t = _stream(cmd, 0.0, 3.0, hz=1.5)
+    assert cmd.request_mode(t, Mode.OFFBOARD) == TEMPORARILY_REJECTED
+
+
+def test_that_arming_in_offboard_needs_the_stream():
+    cmd = Commander(ParamStore())
+    t = _stream(cmd, 0.0, 1.2)
+    assert cmd.request_mode(t, Mode.OFFBOARD) == ACCEPTED
+    assert cmd.request_arm(t + 0.6, True) == TEMPORARILY_REJECTED  # stream stopped 0.6 s ago
+    cmd.on_setpoint(t + 0.7, SP)
+    assert cmd.request_arm(t + 0.7, True) == TEMPORARILY_REJECTED  # a new stream, too young
+    t = _stream(cmd, t + 0.7, t + 2.0)
+    assert cmd.request_arm(t, True) == ACCEPTED
+
+
+@pytest.mark.parametrize("action,expect_hold", [(0, True), (4, False)])
+def test_that_losing_the_stream_in_the_air_holds_then_lands(action, expect_hold):
+    params = ParamStore({"COM_OBL_RC_ACT": action})
+    cmd = Commander(params)
+    t = _stream(cmd, 0.0, 1.2)
+    assert cmd.request_mode(t, Mode.OFFBOARD) == ACCEPTED
+    assert cmd.request_arm(t, True) == ACCEPTED
+    air = hover_state((0, 0, 4))
+    cmd.update(t, air, on_ground=False)
+    assert cmd.landed_state() == IN_AIR
+    cmd.update(t + 1.05, air, on_ground=False)
+    assert cmd.failsafe and cmd.system_status() == 5
+    assert cmd.mode is (Mode.HOLD if expect_hold else Mode.LAND)
+    cmd.update(t + 1.05 + 5.01, air, on_ground=False)
+    assert cmd.mode is Mode.LAND
+
+
+def test_that_landing_disarms_after_com_disarm_land():
+    cmd = Commander(ParamStore())
+    assert cmd.request_arm(0.0, True) == ACCEPTED
+    cmd.update(0.1, hover_state((0, 0, 1)), on_ground=False)
+    assert cmd.request_arm(0.2, False) == DENIED  # in the air
+    assert cmd.request_mode(0.2, Mode.LAND) == ACCEPTED
+    ground = hover_state((0, 0, 0))
+    for k in range(40):
+        cmd.update(1.0 + 0.1 * k, ground, on_ground=True)
+    assert cmd.landed_state() == ON_GROUND and not cmd.armed
+
+
+def test_that_an_armed_vehicle_that_never_takes_off_disarms_after_com_disarm_prflt():
+    cmd = Commander(ParamStore())
+    cmd.request_arm(0.0, True)
+    ground = hover_state((0, 0, 0))
+    cmd.update(9.9, ground, on_ground=True)
+    assert cmd.armed
+    cmd.update(10.1, ground, on_ground=True)
+    assert not cmd.armed
+
+
+def test_that_px4_custom_modes_are_encoded_as_documented():
+    assert Mode.OFFBOARD.custom_mode == 0x00060000
+    assert Mode.HOLD.custom_mode == 0x03040000
+    assert Mode.LAND.custom_mode == 0x06040000
+    assert Mode.TAKEOFF.custom_mode == 0x02040000
+    assert Mode.from_px4(6, 0) is Mode.OFFBOARD and Mode.from_px4(4, 4) is None
+    assert mavlink_interpret(Mode.OFFBOARD.custom_mode) == "OFFBOARD"
+
+
+def mavlink_interpret(custom_mode):
+    from pymavlink import mavutil
+    return mavutil.interpret_px4_mode(1, custom_mode)
+
+
+def test_that_enu_and_ned_convert_both_ways():
+    assert enu_to_ned((1.0, 2.0, 3.0)) == (2.0, 1.0, -3.0)
+    assert ned_to_enu(enu_to_ned((1.0, 2.0, 3.0))) == (1.0, 2.0, 3.0)
+    assert yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)
+    roll, pitch, yaw = euler_zyx(quat_enu_flu_to_ned_frd(hover_state((0, 0, 0), math.pi / 2)[6:10]))
+    assert (roll, pitch, yaw) == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)  # facing north
+
+
+def _msg(mask, value=1.0, frame=mavlink.MAV_FRAME_LOCAL_NED):
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, mask, value, 2.0, -3.0, value, 0.5, -0.5, value, 0.1, 0.2, 0.3, 0.0)
+
+
+def test_that_every_type_mask_maps_ignore_bits_to_nan_and_used_fields_to_enu():
+    bits = [1, 2, 4, 8, 16, 32, 64, 128, 256]
+    for combo in itertools.product([0, 1], repeat=9):  # all 512 combinations, as PX4's own test
+        mask = sum(b for b, on in zip(bits, combo) if on)
+        sp = setpoint_from_mavlink(_msg(mask))
+        if all(combo):
+            assert sp is None
+            continue
+        ned = [1.0, 2.0, -3.0, 1.0, 0.5, -0.5, 1.0, 0.1, 0.2]
+        ned = [math.nan if on else v for v, on in zip(ned, combo)]
+        want = enu_to_ned(ned[0:3]) + enu_to_ned(ned[3:6]) + enu_to_ned(ned[6:9])
+        got = sp.pos_enu_m + sp.vel_enu_m_s + sp.acc_enu_m_s2
+        assert all((math.isnan(a) and math.isnan(b)) or a == pytest.approx(b) for a, b in zip(got, want))
+
+
+def test_that_an_enu_up_setpoint_is_negative_ned_z_and_back():
+    sp = setpoint_from_mavlink(_msg(2552, value=1.0))  # position + yaw; NED z = -3 -> ENU z = +3
+    assert sp.pos_enu_m == (2.0, 1.0, 3.0)
+    assert sp.yaw_enu_rad == pytest.approx(math.pi / 2 - 0.3)  # NED yaw 0.3
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 1e12])
+def test_that_non_finite_or_huge_used_fields_are_rejected(value):
+    assert setpoint_from_mavlink(_msg(0, value=value)) is None
+    assert setpoint_from_mavlink(_msg(1 | 8 | 64, value=value)) is not None  # those fields ignored
+
+
+def test_that_parameters_are_range_checked():
+    store = ParamStore()
+    assert store.set("COM_OF_LOSS_T", 0.5) and store["COM_OF_LOSS_T"] == 0.5
+    assert not store.set("COM_OF_LOSS_T", math.nan)
+    assert not store.set("COM_OBL_RC_ACT", 2.5)
+    assert not store.set("NO_SUCH", 1.0)
+    assert store.from_wire("COM_OBL_RC_ACT", store.wire_value("COM_OBL_RC_ACT"), 6) == 0.0
