@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,8 @@ def to_onnx_bytes(net: torch.nn.Module, cap_s: float = INTERVAL_CAP_S, extra_met
     """The serialised ONNX model of `net` (a training.model.FilterNet in eval mode) with metadata."""
     net = net.eval()
     buf = io.BytesIO()
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # dynamo=False is the decided exporter
         torch.onnx.export(net, (torch.zeros(1, N_FEATURES),), buf, input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                           dynamic_axes={INPUT_NAME: {0: "N"}, OUTPUT_NAME: {0: "N"}}, opset_version=OPSET,
                           dynamo=False, external_data=False, do_constant_folding=True)
@@ -50,6 +52,7 @@ def write_onnx(net: torch.nn.Module, path: str | Path, cap_s: float = INTERVAL_C
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     with os.fdopen(fd, "wb") as f:
         f.write(blob)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return path
 
