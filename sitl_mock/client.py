@@ -39,6 +39,10 @@ class Client:
         self.counts: collections.Counter = collections.Counter()
         self.statustexts: list[str] = []
         self.acks: list = []
+        self.params: dict[str, object] = {}  # param_id -> last PARAM_VALUE
+        self.positions_enu: list[tuple[float, tuple]] = []  # (vehicle time s, ENU position m)
+        self._follow = None
+        self.follow_lead_s = 0.01
 
     @property
     def vehicle_url(self) -> str:
@@ -66,9 +70,46 @@ class Client:
                     self.statustexts.append(msg.text)
                 elif kind == "COMMAND_ACK":
                     self.acks.append(msg)
+                elif kind == "PARAM_VALUE":
+                    self.params[msg.param_id] = msg
+                elif kind == "LOCAL_POSITION_NED":
+                    self._on_position(msg)
                 out.append(msg)
             self.sock.settimeout(0.0)
             deadline = time.monotonic()  # drain what is queued, then return
+
+    def follow(self, setpoint_at) -> None:
+        """Stream on the vehicle's clock: for each LOCAL_POSITION_NED (time t) send
+        setpoint_at(t + follow_lead_s) -> (pos, vel, acc, yaw) ENU, or nothing if it returns None.
+        `follow(None)` stops the stream."""
+        self._follow = setpoint_at
+
+    def _on_position(self, msg) -> None:
+        t_s = msg.time_boot_ms * 1e-3
+        self.positions_enu.append((t_s, (msg.y, msg.x, -msg.z)))
+        if self._follow is not None:
+            sp = self._follow(t_s + self.follow_lead_s)
+            if sp is not None:
+                self.send_setpoint_enu(msg.time_boot_ms, *sp)
+
+    def vehicle_time_s(self) -> float:
+        """The vehicle's clock as last heard (LOCAL_POSITION_NED.time_boot_ms)."""
+        return self.positions_enu[-1][0] if self.positions_enu else 0.0
+
+    def run_for(self, sim_s: float, timeout_s: float = 60.0) -> None:
+        """Keep receiving (and following) for sim_s of the vehicle's time."""
+        self.wait_until(lambda: True, sim_s, timeout_s)
+
+    def wait_until(self, cond, min_sim_s: float = 0.0, timeout_s: float = 60.0) -> None:
+        """Receive until cond() holds and min_sim_s of vehicle time has passed; raises TimeoutError."""
+        self.recv(0.01)
+        start = self.vehicle_time_s()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.recv(0.02)
+            if self.vehicle_time_s() - start >= min_sim_s and cond():
+                return
+        raise TimeoutError("condition not reached")
 
     def wait_for(self, kind: str, timeout_s: float = 5.0, cond=None):
         """The next message of a type (satisfying cond); raises TimeoutError."""

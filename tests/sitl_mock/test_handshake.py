@@ -1,0 +1,114 @@
+"""PX4's MAVLink behaviour over real UDP: offboard handshake, failsafe, commands, parameters."""
+import math
+import struct
+
+import pytest
+
+from sitl_mock.client import min_jerk
+
+OFFBOARD, MAV_CMD_DO_SET_MODE, MAV_CMD_ARM = 0x00060000, 176, 400
+
+HOLD, LAND = 0x03040000, 0x06040000
+pytestmark = pytest.mark.system
+
+
+def test_that_the_vehicle_introduces_itself_like_px4(client, vehicle):
+    hb = client.wait_for("HEARTBEAT")
+    assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type, hb.autopilot) == (1, 1, 2, 12)
+    assert (hb.base_mode, hb.custom_mode, hb.system_status) == (1, HOLD, 3)
+    home = client.wait_for("HOME_POSITION", timeout_s=3.0)
+    lp = client.wait_for("LOCAL_POSITION_NED")
+    assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, -16.0, 0.0), abs=1e-6)  # ENU (-16, 0, 0)
+    assert (home.x, home.y, home.z) == pytest.approx((0.0, -16.0, 0.0))
+    gp = client.wait_for("GLOBAL_POSITION_INT")
+    assert gp.relative_alt == 0 and abs(gp.lat - 473977420) < 2000
+    client.wait_for("EXTENDED_SYS_STATE", cond=lambda m: m.landed_state == 1)
+    assert client.wait_for("SYS_STATUS").onboard_control_sensors_health & 0x10000000
+
+
+def test_that_offboard_is_refused_without_a_setpoint_stream(client, vehicle):
+    assert client.command(MAV_CMD_DO_SET_MODE, 1, 6, 0) == 1
+    assert client.command(MAV_CMD_ARM, 1) == 0  # arming in Hold is fine
+    assert client.command(MAV_CMD_ARM, 0) == 0
+
+
+def test_that_stream_offboard_arm_fly_land_disarm_works(client, vehicle, take_off_offboard):
+    take_off_offboard(client, (-16.0, 0.0, 4.0))
+    hb = client.wait_for("HEARTBEAT")
+    assert (hb.custom_mode, hb.base_mode, hb.system_status) == (OFFBOARD, 129, 4)
+    target = (-10.0, 3.0, 6.0)
+    client.follow(lambda t: (target, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))
+    client.wait_until(lambda: math.dist(client.positions_enu[-1][1], target) < 0.2, 1.0, 60.0)
+    lp = client.latest["LOCAL_POSITION_NED"]
+    assert (lp.x, lp.y, lp.z) == pytest.approx((3.0, -10.0, -6.0), abs=0.2)  # ENU up = negative NED z
+    assert client.command(21) == 0  # MAV_CMD_NAV_LAND
+    client.wait_for("HEARTBEAT", cond=lambda m: m.custom_mode == LAND)
+    client.wait_for("HEARTBEAT", timeout_s=30.0, cond=lambda m: m.base_mode == 1)  # auto-disarm on land
+    assert client.latest["EXTENDED_SYS_STATE"].landed_state == 1
+    assert client.positions_enu[-1][1][2] == pytest.approx(0.0, abs=1e-6)
+    texts = " | ".join(client.statustexts)
+    assert "Armed" in texts and "Mode: OFFBOARD" in texts and "Disarmed" in texts
+
+
+def test_that_a_stream_gap_triggers_hold_then_land(client, vehicle, take_off_offboard):
+    from sitl_mock.link import mavlink
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"COM_FAIL_ACT_T", 2.0, 9))
+    assert client.wait_for("PARAM_VALUE", cond=lambda m: m.param_id == "COM_FAIL_ACT_T").param_value == 2.0
+    take_off_offboard(client, (-16.0, 0.0, 4.0))
+    client.follow(None)
+    t_stop = client.vehicle_time_s()
+    hb = client.wait_for("HEARTBEAT", timeout_s=5.0, cond=lambda m: m.custom_mode != OFFBOARD)
+    assert (hb.custom_mode, hb.system_status) == (HOLD, 5)
+    assert 1.0 <= client.vehicle_time_s() - t_stop <= 2.2
+    client.wait_for("HEARTBEAT", timeout_s=5.0, cond=lambda m: m.custom_mode == LAND)
+    assert any("Failsafe" in t for t in client.statustexts)
+    client.wait_for("HEARTBEAT", timeout_s=30.0, cond=lambda m: m.base_mode == 1)
+
+
+def test_that_commands_are_answered_like_px4(client, vehicle):
+    assert client.command(31010) == 3  # MAV_CMD_USER_1: not the autopilot's business -> UNSUPPORTED
+    assert client.command(512, 148) == 0  # REQUEST_MESSAGE AUTOPILOT_VERSION
+    client.wait_until(lambda: "AUTOPILOT_VERSION" in client.latest, 0.0, 2.0)
+    av = client.latest["AUTOPILOT_VERSION"]
+    assert av.capabilities & 0x10 and av.capabilities & 0x2000  # bytewise params, MAVLink 2
+    n_home = client.counts["HOME_POSITION"]
+    assert client.command(512, 242) == 0
+    client.wait_until(lambda: client.counts["HOME_POSITION"] > n_home, 0.0, 0.5)
+    assert client.command(512, 9999) == 2
+    with pytest.raises(TimeoutError):
+        client.command(400, 1, target=(1, 191), timeout_s=0.5)  # another component: no ACK
+    assert vehicle.counters["rx_wrong_target"] >= 1
+    assert client.command(511, 32, 100000) == 0  # LOCAL_POSITION_NED at 10 Hz
+    client.run_for(2.0)
+    times = [t for t, _ in client.positions_enu if t > client.vehicle_time_s() - 1.5]
+    assert 13 <= len(times) <= 17
+    assert client.command(22, 0, 0, 0, math.nan, math.nan, math.nan, 491.0) == 0  # take-off to 3 m
+    assert client.command(400, 1) == 0
+    client.wait_for("HEARTBEAT", timeout_s=20.0, cond=lambda m: m.custom_mode == HOLD)
+    client.run_for(4.0)
+    assert client.positions_enu[-1][1] == pytest.approx((-16.0, 0.0, 3.0), abs=0.1)
+
+
+def test_that_parameters_are_listed_read_and_range_checked(client, vehicle):
+    from sitl_mock.link import mavlink
+    client.send(mavlink.MAVLink_param_request_list_message(1, 1))
+    client.wait_until(lambda: len(client.params) == 11, 0.0, 5.0)
+    assert {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MAV_SYS_ID"} <= set(client.params)
+    assert {m.param_count for m in client.params.values()} == {11}
+    assert sorted(m.param_index for m in client.params.values()) == list(range(11))
+    client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1))
+    msg = client.wait_for("PARAM_VALUE", cond=lambda m: m.param_id == "COM_OF_LOSS_T")
+    assert (msg.param_value, msg.param_type) == (1.0, 9)
+    client.send(mavlink.MAVLink_param_request_read_message(1, 1, b"", 0))
+    msg = client.wait_for("PARAM_VALUE", cond=lambda m: m.param_index == 0)
+    assert msg.param_id == "MAV_SYS_ID" and struct.unpack("<i", struct.pack("<f", msg.param_value))[0] == 1
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", math.nan, 9))
+    assert client.wait_for("PARAM_VALUE", cond=lambda m: m.param_id == "COM_OF_LOSS_T").param_value == 1.0
+    assert vehicle.counters["rx_invalid_field"] >= 1
+
+
+def test_that_a_min_jerk_plan_streamed_at_50_hz_is_tracked(client, vehicle, fly_plan):
+    pos, vel, dt = min_jerk((-16.0, 0.0, 4.0), (-4.0, -3.0, 9.0), 5.0, n=51)
+    error, flown = fly_plan(client, pos, vel, dt)
+    assert len(flown) > 200
+    assert error <= 0.3, error
