@@ -116,12 +116,37 @@ def rollout(x0: np.ndarray, u_seq: np.ndarray, params: VehicleParams) -> np.ndar
 
     Plain-float loop: the same arithmetic as `step`, about 5x faster for 13-vectors.
     """
+    return rollout_tracking(x0, u_seq, None, None, params)[0]
+
+
+def rollout_tracking(x0: np.ndarray, u_ref: np.ndarray, x_ref: np.ndarray | None,
+                     gains: np.ndarray | None, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """Roll eq. 5 out under u_t = clip(u_ref_t + K_t (x_t - x_ref_t)) ; returns (x, u).
+
+    With `gains` None this is the open-loop rollout of u_ref (clipped to the thrust
+    bounds only if gains are given). The planner's line search uses the feedback form
+    so that a step follows the QP's predicted states instead of drifting open loop.
+    """
     dt, m, g = params.dt_s, params.mass_kg, params.gravity_m_s2
     jx, jy, jz = params.inertia_kg_m2
     half, k = params.arm_length_m / 2.0, params.yaw_coeff_m
+    lo, hi = params.thrust_min_n, params.thrust_max_n
     rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = (float(c) for c in x0)
-    out = [[rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]]
-    for t1, t2, t3, t4 in np.asarray(u_seq, dtype=float).tolist():
+    state = [rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
+    out = [state]
+    u_ref = np.asarray(u_ref, dtype=float)
+    if gains is not None:
+        k_list, xr_list = gains.tolist(), np.asarray(x_ref, dtype=float).tolist()
+    u_out = []
+    for t, (t1, t2, t3, t4) in enumerate(u_ref.tolist()):
+        if gains is not None:
+            err = [a - b for a, b in zip(state, xr_list[t])]
+            kt = k_list[t]
+            t1 = min(hi, max(lo, t1 + sum(a * b for a, b in zip(kt[0], err))))
+            t2 = min(hi, max(lo, t2 + sum(a * b for a, b in zip(kt[1], err))))
+            t3 = min(hi, max(lo, t3 + sum(a * b for a, b in zip(kt[2], err))))
+            t4 = min(hi, max(lo, t4 + sum(a * b for a, b in zip(kt[3], err))))
+            u_out.append((t1, t2, t3, t4))
         f = (t1 + t2 + t3 + t4) / m
         tx, ty, tz = half * (t4 - t2), half * (t3 - t1), k * (t1 - t2 + t3 - t4)
         ax = 2 * (qx * qz + qw * qy) * f
@@ -140,8 +165,9 @@ def rollout(x0: np.ndarray, u_seq: np.ndarray, params: VehicleParams) -> np.ndar
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         wx, wy, wz = wx + dt * dwx, wy + dt * dwy, wz + dt * dwz
-        out.append([rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz])
-    return np.array(out)
+        state = [rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
+        out.append(state)
+    return np.array(out), (np.array(u_out) if gains is not None else u_ref)
 
 
 def _omega_matrix(om: np.ndarray) -> np.ndarray:

@@ -1,0 +1,106 @@
+"""Cutting-plane learner over the weight space (paper III, ref. [8]).
+
+The hypothesis set is Omega_k = Omega_0 (a box, eq. 13-15) intersected with every cut
+taught so far; the next weights theta_{k+1} are the centre of its maximum-volume
+inscribed ellipsoid, and that ellipsoid's volume is the learner's uncertainty. A cut
+that would leave Omega_k empty contradicts what was taught before: it is rejected with
+a reason, never applied. `undo` removes the last applied cut; `reset` returns to Omega_0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.cost import CostFamily
+from companion.hyperplane import Hyperplane
+from companion.mve import Ellipsoid, MVEError, chebyshev_centre, mve
+
+MIN_INTERIOR_RADIUS = 1e-9  # a polytope whose largest ball is smaller than this counts as empty
+
+
+@dataclass(frozen=True)
+class CutOutcome:
+    """What the learner did with one cut."""
+
+    hyperplane: Hyperplane | None  # None when the correction gave no cut at all
+    accepted: bool
+    reason: str  # "applied", or why it was rejected
+
+
+class Learner:
+    """Omega_k as cuts on top of Omega_0; theta_k as the MVE centre."""
+
+    def __init__(self, family: CostFamily):
+        self.family = family
+        r = family.dim
+        self._box_h = np.vstack([np.eye(r), -np.eye(r)])
+        self._box_b = np.concatenate([family.omega0_hi, -family.omega0_lo])
+        self.cuts: list[Hyperplane] = []
+        self._ellipsoids: list[Ellipsoid] = [self._box_ellipsoid()]
+
+    def _box_ellipsoid(self) -> Ellipsoid:
+        half = 0.5 * (self.family.omega0_hi - self.family.omega0_lo)
+        return Ellipsoid(self.family.omega0_centre.copy(), np.diag(half))
+
+    @property
+    def theta(self) -> np.ndarray:
+        """theta_k: the centre of the current ellipsoid."""
+        return self._ellipsoids[-1].centre.copy()
+
+    @property
+    def ellipsoid(self) -> Ellipsoid:
+        """The maximum-volume ellipsoid inscribed in Omega_k."""
+        return self._ellipsoids[-1]
+
+    @property
+    def volume(self) -> float:
+        """Volume of the current ellipsoid (the learner's uncertainty)."""
+        return self.ellipsoid.volume
+
+    def polytope(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H, b) with Omega_k = {theta : H theta <= b}."""
+        if not self.cuts:
+            return self._box_h, self._box_b
+        h = np.vstack([self._box_h, [c.normal for c in self.cuts]])
+        b = np.concatenate([self._box_b, [c.offset for c in self.cuts]])
+        return h, b
+
+    def add_cut(self, cut: Hyperplane) -> CutOutcome:
+        """Intersect Omega_k with the cut, unless that would empty it."""
+        if cut.normal.shape != (self.family.dim,) or not (
+                np.all(np.isfinite(cut.normal)) and np.isfinite(cut.offset)):
+            return CutOutcome(cut, False, "malformed cut (wrong dimension or not finite)")
+        h, b = self.polytope()
+        h, b = np.vstack([h, cut.normal]), np.append(b, cut.offset)
+        try:
+            ellipsoid = mve(h, b, start=self.ellipsoid)
+        except MVEError as err:
+            _, radius = chebyshev_centre(h, b)
+            if radius <= MIN_INTERIOR_RADIUS:
+                return CutOutcome(cut, False, "inconsistent with earlier corrections: it would empty the hypothesis set")
+            return CutOutcome(cut, False, f"ellipsoid solver failed: {err}")
+        self.cuts.append(cut)
+        self._ellipsoids.append(ellipsoid)
+        return CutOutcome(cut, True, "applied")
+
+    def add_cuts(self, cuts: list[Hyperplane]) -> list[CutOutcome]:
+        """Apply cuts one by one (each checked against those applied before it)."""
+        return [self.add_cut(c) for c in cuts]
+
+    def undo(self) -> Hyperplane | None:
+        """Remove the last applied cut; returns it (None if there was none)."""
+        if not self.cuts:
+            return None
+        self._ellipsoids.pop()
+        return self.cuts.pop()
+
+    def reset(self) -> None:
+        """Back to Omega_0."""
+        self.cuts.clear()
+        del self._ellipsoids[1:]
+
+    def restore(self, cuts: list[Hyperplane]) -> list[CutOutcome]:
+        """Rebuild Omega_k from a journal of applied cuts (resume after a restart)."""
+        self.reset()
+        return self.add_cuts(cuts)

@@ -1,0 +1,351 @@
+"""Trajectory planner: min_u J(u, theta) (paper eq. 8-9) by SQP over the linearised model.
+
+Each SQP iteration linearises the Euler model (eq. 5) along the current trajectory
+(analytic A_t, B_t from `dynamics.jacobians`), solves one sparse QP in the stacked
+variables z = [u_0, x_1, u_1, x_2, ..., u_T, x_{T+1}] with OSQP,
+
+    min  1/2 (z - zbar)^T P (z - zbar) + grad J(zbar)^T (z - zbar)
+    s.t. x_{t+1} = A_t x_t + B_t u_t + c_t        (linearised dynamics, x_0 fixed)
+         thrust bounds, |u_t - ubar_t| <= trust    (box on u)
+         region bounds on every position r_t       (box on r)
+
+and takes the step on the controls with a backtracking line search on the true cost
+of the nonlinear rollout (single shooting: every plan it returns is exactly the
+model's trajectory). P is the exact Hessian of the cost (J is quadratic in x and u);
+negative curvature from theta_i < 0 (a concave stage cost) is replaced by its absolute
+value (a convex model of a non-convex problem, kept sound by the line search and the
+region bounds). The QP's sparsity pattern is built once per problem shape; every later
+solve only updates values in place and is warm-started.
+
+Diagnostics: SQP iterations, the last OSQP status, and the KKT residual
+|grad J + A^T y|_inf of the nonlinear problem with the last QP's multipliers y.
+A failed solve never returns NaN: the planner keeps the last good plan and says so.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from companion.cost import CostFamily, TerminalCost, cost_family
+from companion.dynamics import (A_PATTERN, B_PATTERN, IDX_R, NU, NX, VehicleParams, hover_state,
+                                jacobians, rollout, rollout_tracking)
+from companion.scenario import Scenario
+
+
+class PlannerError(RuntimeError):
+    """The planner could not produce any plan (not even a fallback)."""
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """SQP and OSQP settings, in one place."""
+
+    max_sqp_iterations: int = 40
+    step_tol_n: float = 2e-3  # converged when max |delta u| falls below this (N)
+    cost_rtol: float = 1e-5  # ... or the predicted decrease below this times (1 + |J|)
+    trust_region_n: float = 4.0  # max change of a rotor thrust per SQP step (N)
+    region_margin_m: float = 0.0  # QP keeps positions this far inside the region (start and target lie on its faces)
+    min_curvature: float = 1e-4  # floor of the model's Hessian entries
+    armijo: float = 1e-4
+    max_backtracks: int = 10
+    region_penalty: float = 1e3  # merit weight of a rollout's region violation (per m)
+    gain_refresh: int = 1000  # recompute the rollout's LQR gains every this many SQP iterations
+    osqp_eps_abs: float = 1e-3  # each QP only gives a step direction; the line search judges it
+    osqp_eps_rel: float = 1e-3
+    osqp_max_iter: int = 200
+    stall_rtol: float = 1e-3  # a failed line search counts as converged below this predicted decrease
+    cold_restart: bool = True  # if a warm-started solve does not converge, also try from hover
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A plan xi_theta = {x_{0:T+1}, u_{0:T}} (eq. 9) with diagnostics."""
+
+    theta: np.ndarray
+    x: np.ndarray  # (T+2, 13) ENU states
+    u: np.ndarray  # (T+1, 4) rotor thrusts, N
+    cost: float
+    ok: bool  # converged to a KKT point of the nonlinear problem
+    status: str  # "converged", "max_iterations", "line_search_failed", "qp_failed: ...", "kept_last_good: ..."
+    sqp_iterations: int
+    osqp_status: str
+    kkt_residual: float
+    solve_ms: float
+
+    @property
+    def pos_enu_m(self) -> np.ndarray:
+        """Planned positions r_0..r_{T+1}."""
+        return self.x[:, IDX_R]
+
+
+class Planner:
+    """Set up once per (scenario, cost family); `solve(theta)` warm-starts from the last plan."""
+
+    def __init__(self, scenario: Scenario, cost: str | CostFamily = "4d",
+                 vehicle: VehicleParams | None = None, settings: PlannerSettings | None = None):
+        self.scenario = scenario
+        self.family = cost_family(cost) if isinstance(cost, str) else cost
+        self.vehicle = replace(vehicle or VehicleParams(), dt_s=scenario.dt_s)
+        self.settings = settings or PlannerSettings()
+        self.horizon = scenario.horizon_steps
+        self.terminal = TerminalCost(scenario.target_pos_enu_m, scenario.target_quat_wxyz,
+                                     *(scenario.terminal_weights[k] for k in ("pos", "vel", "att", "rate")))
+        x0 = hover_state(scenario.start_pos_enu_m)
+        x0[6:10] = scenario.start_quat_wxyz
+        self.x0 = x0
+        self.last: PlanResult | None = None
+        self._build_structure()
+        self._solver: osqp.OSQP | None = None
+
+    # ---------------------------------------------------------------- structure
+    def _build_structure(self) -> None:
+        n_t = self.horizon + 1  # controls u_0..u_T, states x_1..x_{T+1}
+        stage = NU + NX
+        self.n_var = n_t * stage
+        self.u_idx = np.arange(n_t)[:, None] * stage + np.arange(NU)[None]  # (T+1, 4)
+        self.x_idx = np.arange(n_t)[:, None] * stage + NU + np.arange(NX)[None]  # x_{t+1}: (T+1, 13)
+        # dynamics rows: x_{t+1} - A_t x_t - B_t u_t = c_t
+        ai, aj = np.nonzero(A_PATTERN)
+        bi, bj = np.nonzero(B_PATTERN)
+        rows, cols = [], []
+        t_a = np.arange(1, n_t)  # A_t blocks exist for t >= 1 (x_0 is fixed)
+        rows.append((t_a[:, None] * NX + ai[None]).ravel())
+        cols.append(self.x_idx[t_a - 1][:, aj].ravel())
+        t_b = np.arange(n_t)
+        rows.append((t_b[:, None] * NX + bi[None]).ravel())
+        cols.append(self.u_idx[:, bj].ravel())
+        rows.append(np.arange(n_t * NX))
+        cols.append(self.x_idx.ravel())
+        n_dyn = n_t * NX
+        # bound rows: identity on u and on positions
+        bound_cols = np.concatenate([self.u_idx.ravel(), self.x_idx[:, IDX_R].ravel()])
+        rows.append(n_dyn + np.arange(len(bound_cols)))
+        cols.append(bound_cols)
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.n_con = n_dyn + len(bound_cols)
+        self._n_dyn = n_dyn
+        self._nnz_a, self._nnz_b = len(ai), len(bi)
+        order = sp.csc_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)),
+                              shape=(self.n_con, self.n_var))
+        self._a_perm = order.data.astype(np.int64) - 1  # csc position -> source position
+        self._a_csc = order
+        self._a_rows, self._a_cols = rows, cols
+        self._a_const = np.concatenate([np.ones(n_t * NX), np.ones(len(bound_cols))])
+        self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
+        # P: diagonal everywhere plus the dense (upper) terminal block
+        term = self.terminal.hessian
+        ti, tj = np.nonzero(np.triu(np.ones((NX, NX), dtype=bool)) & (term != 0))
+        diag = np.arange(self.n_var)
+        last = self.x_idx[-1]
+        offdiag = ti != tj
+        p_rows = np.concatenate([diag, last[ti[offdiag]]])
+        p_cols = np.concatenate([diag, last[tj[offdiag]]])
+        order_p = sp.csc_matrix((np.arange(1, len(p_rows) + 1, dtype=float), (p_rows, p_cols)),
+                                shape=(self.n_var, self.n_var))
+        self._p_perm = order_p.data.astype(np.int64) - 1
+        self._p_csc = order_p
+        self._p_offdiag_vals = term[ti[offdiag], tj[offdiag]]
+        self._term_ij = (ti, tj)
+        # bounds
+        s = self.settings
+        self._pos_lo = self.scenario.region_lo_m + s.region_margin_m
+        self._pos_hi = self.scenario.region_hi_m - s.region_margin_m
+
+    def _p_values(self, theta: np.ndarray) -> np.ndarray:
+        """Values of P in source order: model Hessian (convexified), see module docstring."""
+        s = self.settings
+        diag = np.full((self.horizon + 1, NU + NX), s.min_curvature)
+        hu = max(abs(self.family.hessian_u(theta)), s.min_curvature)
+        hr = np.maximum(np.abs(self.family.hessian_r(theta)), s.min_curvature)
+        diag[:, :NU] = hu
+        diag[:-1, NU:NU + 3] = hr  # stage cost on x_1..x_T
+        term_diag = np.diag(self.terminal.hessian)
+        diag[-1, NU:] = np.maximum(term_diag, s.min_curvature)  # x_{T+1}: terminal cost only
+        return np.concatenate([diag.ravel(), self._p_offdiag_vals])
+
+    def _a_values(self, a_mats: np.ndarray, b_mats: np.ndarray) -> np.ndarray:
+        vals = np.concatenate([
+            -a_mats[1:, self._ai, self._aj].ravel(),
+            -b_mats[:, self._bi, self._bj].ravel(),
+            self._a_const,
+        ])
+        return vals[self._a_perm]
+
+    # ---------------------------------------------------------------- cost
+    def cost(self, theta: np.ndarray, x: np.ndarray, u: np.ndarray) -> float:
+        """J(u, theta) of eq. 8 along states x_0..x_{T+1} (T+2, 13) and controls (T+1, 4)."""
+        stage = self.family.features(x[:-1, IDX_R], u) @ theta
+        return float(stage.sum() + self.terminal.value(x[-1]))
+
+    def _cost_grad(self, theta: np.ndarray, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """grad_z J in the stacked variable order."""
+        g = np.zeros((self.horizon + 1, NU + NX))
+        g[:, :NU] = self.family.hessian_u(theta) * u
+        g[:-1, NU:NU + 3] = self.family.grad_r(theta, x[1:-1, IDX_R])
+        g[-1, NU:] = self.terminal.gradient(x[-1])
+        return g.ravel()
+
+    def _merit(self, theta, x, u) -> float:
+        """True cost of a rollout plus a penalty on leaving the region."""
+        r = x[:, IDX_R]
+        viol = np.maximum(r - self.scenario.region_hi_m, 0) + np.maximum(self.scenario.region_lo_m - r, 0)
+        return self.cost(theta, x, u) + self.settings.region_penalty * float(viol.sum())
+
+    def _feedback_gains(self, theta, a_mats, b_mats) -> np.ndarray:
+        """LQR gains K_t of the QP's model (Riccati recursion, inequality constraints ignored).
+
+        They only stabilise the line-search rollout around the QP's predicted trajectory
+        (u_t = u_ref_t + K_t (x_t - x_ref_t)); the plan's optimality comes from the QP."""
+        diag = self._p_values(theta)[: self.n_var].reshape(self.horizon + 1, NU + NX)
+        s_mat = self.terminal.hessian + self.settings.min_curvature * np.eye(NX)
+        gains = np.zeros((self.horizon + 1, NU, NX))
+        for t in range(self.horizon, -1, -1):
+            a, b = a_mats[t], b_mats[t]
+            bs = b.T @ s_mat
+            huu = bs @ b + np.diag(diag[t, :NU])
+            hux = bs @ a
+            k = -np.linalg.solve(huu, hux)
+            gains[t] = k
+            if t > 0:
+                s_mat = np.diag(diag[t - 1, NU:]) + a.T @ s_mat @ a + hux.T @ k
+                s_mat = 0.5 * (s_mat + s_mat.T)
+        return gains
+
+    def _stack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        z = np.empty((self.horizon + 1, NU + NX))
+        z[:, :NU] = u
+        z[:, NU:] = x[1:]
+        return z.ravel()
+
+    # ---------------------------------------------------------------- solve
+    def initial_guess(self) -> np.ndarray:
+        """Hover thrust on every rotor: the model stays at the start (a trajectory, not NaN)."""
+        return np.full((self.horizon + 1, NU), self.vehicle.hover_thrust_n)
+
+    def solve(self, theta, u_init: np.ndarray | None = None) -> PlanResult:
+        """Plan for theta; warm-starts from `u_init`, else the last plan, else hover.
+
+        If the warm-started SQP does not converge, a second solve from hover is tried
+        (settings.cold_restart) and the plan with the lower cost is kept."""
+        t_start = time.perf_counter()
+        theta = self.family.check_theta(theta)
+        if u_init is None:
+            u_init = self.last.u if self.last is not None else self.initial_guess()
+        plan = self._sqp(theta, u_init)
+        if not plan.ok and self.settings.cold_restart:
+            cold = self._sqp(theta, self.initial_guess())
+            if cold.ok and (cold.cost < plan.cost or not math.isfinite(plan.cost)) or not np.isfinite(plan.cost):
+                plan = cold
+        plan = replace(plan, solve_ms=1e3 * (time.perf_counter() - t_start))
+        if not (np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and math.isfinite(plan.cost)):
+            if self.last is None:
+                raise PlannerError(f"no finite plan for theta={theta.tolist()} ({plan.status})")
+            return replace(self.last, ok=False, status=f"kept_last_good: {plan.status}")
+        self.last = plan
+        return plan
+
+    def _sqp(self, theta: np.ndarray, u_init: np.ndarray) -> PlanResult:
+        """The SQP iteration from one initial control sequence."""
+        t_start = time.perf_counter()
+        s = self.settings
+        vp = self.vehicle
+        u = np.clip(np.asarray(u_init, dtype=float), vp.thrust_min_n, vp.thrust_max_n)
+        if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
+            u = self.initial_guess()
+        x = rollout(self.x0, u, vp)
+        merit = self._merit(theta, x, u)
+        p_vals = self._p_values(theta)
+        p_upper = self._p_csc.copy()
+        p_upper.data = p_vals[self._p_perm]
+        p_full = p_upper + sp.triu(p_upper, 1).T
+        status, osqp_status, kkt = "max_iterations", "not_run", math.inf
+        converged = False
+        y_prev = None
+        gains = None
+        iterations = 0
+        for iterations in range(1, s.max_sqp_iterations + 1):
+            a_mats, b_mats = jacobians(x[:-1], u, vp)
+            if gains is None or iterations % s.gain_refresh == 0:
+                gains = self._feedback_gains(theta, a_mats, b_mats)
+            ax = self._a_values(a_mats, b_mats)
+            zbar = self._stack(x, u)
+            grad = self._cost_grad(theta, x, u)
+            q = grad - p_full @ zbar
+            lo, hi = self._bounds(x, u, a_mats, b_mats)
+            res = self._qp(p_upper.data, ax, q, lo, hi, zbar, y_prev)
+            osqp_status = res.info.status
+            if res.info.status_val not in (1, 2, -2) or not np.all(np.isfinite(res.x)):  # solved, inaccurate, max_iter (a direction the line search still checks)
+                status = f"qp_failed: {osqp_status}"
+                break
+            y_prev = res.y
+            a_now = self._a_csc.copy()
+            a_now.data = ax
+            kkt = float(np.max(np.abs(grad + a_now.T @ res.y)))
+            dz = res.x - zbar
+            dzs = dz.reshape(self.horizon + 1, NU + NX)
+            du, dx = dzs[:, :NU], dzs[:, NU:]
+            predicted = float(grad @ dz + 0.5 * dz @ (p_full @ dz))
+            if np.max(np.abs(du)) < s.step_tol_n or -predicted < s.cost_rtol * (1 + abs(merit)):
+                converged = True
+                status = "converged"
+                break
+            accepted = False
+            alpha = 1.0
+            x_ref = x.copy()
+            for _ in range(s.max_backtracks):
+                x_ref[1:] = x[1:] + alpha * dx
+                x_try, u_try = rollout_tracking(self.x0, u + alpha * du, x_ref, gains, vp)
+                m_try = self._merit(theta, x_try, u_try)
+                if math.isfinite(m_try) and m_try <= merit + s.armijo * alpha * min(predicted, 0.0):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                # no decrease along a direction that promises almost none: a stationary point
+                converged = -predicted < s.stall_rtol * (1 + abs(merit))
+                status = "converged" if converged else "line_search_failed"
+                break
+            step_size = float(np.max(np.abs(u_try - u)))
+            u, x, merit = u_try, x_try, m_try
+            if step_size < s.step_tol_n:
+                converged = True
+                status = "converged"
+                break
+        return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=converged,
+                          status=status, sqp_iterations=iterations, osqp_status=osqp_status,
+                          kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start))
+
+    def _bounds(self, x, u, a_mats, b_mats) -> tuple[np.ndarray, np.ndarray]:
+        vp, s = self.vehicle, self.settings
+        c = x[1:] - np.einsum("tij,tj->ti", a_mats, x[:-1]) - np.einsum("tij,tj->ti", b_mats, u)
+        c[0] += a_mats[0] @ x[0]
+        u_lo = np.maximum(vp.thrust_min_n, u - s.trust_region_n)
+        u_hi = np.minimum(vp.thrust_max_n, u + s.trust_region_n)
+        n_t = self.horizon + 1
+        lo = np.concatenate([c.ravel(), u_lo.ravel(), np.tile(self._pos_lo, n_t)])
+        hi = np.concatenate([c.ravel(), u_hi.ravel(), np.tile(self._pos_hi, n_t)])
+        return lo, hi
+
+    def _qp(self, p_data, ax, q, lo, hi, z_warm, y_warm):
+        s = self.settings
+        if self._solver is None:
+            p = self._p_csc.copy()
+            p.data = p_data.copy()
+            a = self._a_csc.copy()
+            a.data = ax.copy()
+            self._solver = osqp.OSQP()
+            self._solver.setup(P=p, q=q, A=a, l=lo, u=hi, verbose=False, warm_starting=True,
+                               polishing=False, eps_abs=s.osqp_eps_abs, eps_rel=s.osqp_eps_rel,
+                               max_iter=s.osqp_max_iter, adaptive_rho=True)
+        else:
+            self._solver.update(q=q, l=lo, u=hi, Px=p_data.copy(), Ax=ax.copy())
+        if y_warm is not None:
+            self._solver.warm_start(x=z_warm, y=y_warm)
+        else:
+            self._solver.warm_start(x=z_warm)
+        return self._solver.solve()

@@ -1,0 +1,140 @@
+"""One teaching session: plan with theta_k, turn the flight's accepted presses into cuts,
+update theta, re-plan (the loop of paper Fig. 1). Pure of I/O: the daemon drives it
+over MAVLink, `lfc learn` drives it offline with the simulated operator.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.cost import cost_family
+from companion.hyperplane import Hyperplane, UninformativeCorrection, control_gradient_affine, correction_cut
+from companion.keys import Key
+from companion.learner import CutOutcome, Learner
+from companion.planner import PlanResult, Planner
+from companion.scenario import GateCheck, Scenario
+from companion.slips import Press
+from companion.teacher import SimulatedOperator, plan_samples
+
+
+@dataclass(frozen=True)
+class Correction:
+    """An accepted press, placed on the plan: key, press time since flight start, plan step."""
+
+    key: Key
+    t_s: float
+    step: int
+
+
+@dataclass(frozen=True)
+class UpdateTiming:
+    """Milliseconds of one learning iteration: cuts (adjoint), ellipsoid, re-plan."""
+
+    cut_ms: float
+    mve_ms: float
+    plan_ms: float
+
+    @property
+    def iteration_ms(self) -> float:
+        return self.cut_ms + self.mve_ms + self.plan_ms
+
+
+class TeachingSession:
+    """Planner + learner for one scenario and cost family."""
+
+    def __init__(self, scenario: Scenario, cost: str = "4d", *, combine_cuts: bool = False,
+                 cut_through_theta: bool = True):
+        self.scenario = scenario
+        self.family = cost_family(cost)
+        self.planner = Planner(scenario, self.family)
+        self.learner = Learner(self.family)
+        self.combine_cuts = combine_cuts
+        self.cut_through_theta = cut_through_theta
+        self.plan: PlanResult = self.planner.solve(self.learner.theta)
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.learner.theta
+
+    def check(self, plan: PlanResult | None = None) -> GateCheck:
+        """Task success of a plan (default: the current one)."""
+        return self.scenario.check((plan or self.plan).pos_enu_m)
+
+    def step_of(self, t_s: float) -> int:
+        """Plan step at which a press made t_s after the flight started arrived."""
+        return int(np.clip(round(t_s / self.scenario.dt_s), 0, self.scenario.horizon_steps))
+
+    def cuts_for(self, plan: PlanResult, corrections: list[Correction]) -> tuple[list[Hyperplane], list[CutOutcome]]:
+        """Cuts of the flight's accepted corrections (one each, or one summed cut), and the
+        outcomes of corrections that gave no cut (their half-space does not involve theta)."""
+        if not corrections:
+            return [], []
+        g_mat, g_vec = control_gradient_affine(plan.x, plan.u, self.family, self.planner.terminal,
+                                               self.planner.vehicle)
+        pairs = [(c.step, c.key.direction) for c in corrections]
+        groups = [pairs] if self.combine_cuts else [[p] for p in pairs]
+        cuts, skipped = [], []
+        for group in groups:
+            try:
+                cuts.append(correction_cut(g_mat, g_vec, group,
+                                           through=plan.theta if self.cut_through_theta else None))
+            except UninformativeCorrection as err:
+                skipped.append(CutOutcome(None, False, str(err)))
+        return cuts, skipped
+
+    def update(self, corrections: list[Correction]) -> tuple[list[CutOutcome], UpdateTiming]:
+        """Cut with the corrections of the flight just flown, move theta, re-plan."""
+        t0 = time.perf_counter()
+        cuts, skipped = self.cuts_for(self.plan, corrections)
+        t1 = time.perf_counter()
+        outcomes = skipped + self.learner.add_cuts(cuts)
+        t2 = time.perf_counter()
+        self.plan = self.planner.solve(self.learner.theta)
+        t3 = time.perf_counter()
+        return outcomes, UpdateTiming(1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2))
+
+
+@dataclass
+class FlightRecord:
+    """One flight of an offline session."""
+
+    k: int
+    theta: list[float]
+    gates_passed: list[bool]
+    landing_error_m: float
+    success: bool
+    plan_status: str
+    sqp_iterations: int
+    presses: list[Press] = field(default_factory=list)
+    verdicts: list = field(default_factory=list)
+    outcomes: list[CutOutcome] = field(default_factory=list)
+    timing: UpdateTiming | None = None
+    volume: float = float("nan")
+
+
+def fly_offline(session: TeachingSession, teacher: SimulatedOperator, correction_filter,
+                max_flights: int) -> list[FlightRecord]:
+    """The offline teaching loop: each flight is the plan itself, watched by the teacher."""
+    records: list[FlightRecord] = []
+    for k in range(1, max_flights + 1):
+        plan = session.plan
+        chk = session.check(plan)
+        rec = FlightRecord(k, plan.theta.tolist(), chk.gates_passed, chk.landing_error_m, chk.success,
+                           plan.status, plan.sqp_iterations, volume=session.learner.volume)
+        records.append(rec)
+        if chk.success or k == max_flights:
+            break
+        teacher.start_flight()
+        for sample in plan_samples(plan.x, session.scenario.dt_s):
+            for press in teacher.observe(sample):
+                rec.presses.append(press)
+                rec.verdicts.extend(correction_filter.push(press.key, press.t_s))
+        for press in teacher.end_flight():
+            rec.presses.append(press)
+            rec.verdicts.extend(correction_filter.push(press.key, press.t_s))
+        rec.verdicts.extend(correction_filter.flush())
+        corrections = [Correction(v.key, v.t_s, session.step_of(v.t_s)) for v in rec.verdicts if v.accepted]
+        rec.outcomes, rec.timing = session.update(corrections)
+    return records

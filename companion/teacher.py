@@ -1,0 +1,167 @@
+"""A simulated operator who teaches the way the paper's user does (section IV, Tables 5 and 7).
+
+It watches the flight sample by sample, seeing only what a person at the ground station
+sees: the drone's position and velocity now (never theta, never the plan's future). When
+the drone, extrapolated along its current velocity, is heading to miss the opening of the
+next gate, or to land away from the target, it decides on one of the six keys, and presses
+it after a human reaction time. Each gate and the landing are judged once per flight, so
+there are a few presses per flight at most. How a meant press comes out (slips, re-presses,
+double presses) is `companion.slips.OperatorModel`, seeded.
+
+Because it consumes a stream (`observe` one sample at a time), the same teacher drives the
+offline loop (samples of the plan) and, later, live telemetry on the ground-station link.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.keys import Key
+from companion.scenario import Gate, Scenario
+from companion.slips import OperatorModel, Press
+
+
+@dataclass(frozen=True)
+class TrajectorySample:
+    """What the operator sees at one instant: time since the flight started, position, velocity (ENU)."""
+
+    t_s: float
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class TeachingPolicy:
+    """When the simulated operator presses, in one place (units in the names)."""
+
+    gate_lookahead_s: float = 1.5  # judges a gate when the drone is this long (at its speed) before it
+    gate_margin_m: float = 0.3  # wants the crossing this far inside the opening's edges
+    lag_slack_s: float = 0.5  # presses W when the drone is this late at a gate (vs steady progress)
+    stall_check_s: float = 1.0  # from this time on, a drone that is not moving forward ...
+    stall_speed_m_s: float = 1.0  # ... (slower than this, before the gates) gets a W
+    landing_judge_fraction: float = 0.8  # judges the landing at this fraction of the flight time
+    landing_margin_m: float = 1.0  # tolerates this much predicted landing error per axis
+    accel_time_constant_s: float = 0.2  # how quickly the operator's sense of acceleration follows the drone
+    max_presses_per_flight: int = 3
+
+
+class SimulatedOperator:
+    """Streaming teacher: `start_flight`, then `observe` every sample, then `end_flight`."""
+
+    def __init__(self, scenario: Scenario, *, model: OperatorModel | None = None,
+                 policy: TeachingPolicy | None = None, seed: int = 0):
+        self.scenario = scenario
+        self.model = model or OperatorModel()
+        self.policy = policy or TeachingPolicy()
+        self.rng = np.random.default_rng(seed)
+        self.flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
+        self._gates = sorted(scenario.gates, key=lambda g: g.x_slab_m[0])
+        self.start_flight()
+
+    def start_flight(self) -> None:
+        """Forget the last flight's judgements."""
+        self._judged: set[str] = set()
+        self._pending: list[Press] = []
+        self._intended = 0
+        self._last: TrajectorySample | None = None
+        self._accel = np.zeros(3)
+        self.intended_log: list[tuple[Key, float, str]] = []  # (key, time, reason) of meant presses
+
+    def observe(self, sample: TrajectorySample) -> list[Press]:
+        """Watch one sample; returns the presses whose time has come (t <= sample time)."""
+        pos = np.asarray(sample.pos_enu_m, dtype=float)
+        vel = np.asarray(sample.vel_enu_m_s, dtype=float)
+        if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
+            self._track_acceleration(sample.t_s, vel)
+            decision = self._judge(sample.t_s, pos, vel)
+            if decision is not None and self._intended < self.policy.max_presses_per_flight:
+                key, reason = decision
+                self._intended += 1
+                t_press = sample.t_s + self.model.reaction_time(self.rng)
+                self.intended_log.append((key, t_press, reason))
+                self._pending.extend(self.model.realise(key, t_press, self.rng))
+                self._pending.sort(key=lambda p: p.t_s)
+        due = [p for p in self._pending if p.t_s <= sample.t_s]
+        self._pending = [p for p in self._pending if p.t_s > sample.t_s]
+        return due
+
+    def end_flight(self) -> list[Press]:
+        """The flight is over: presses still on their way are made now (in time order)."""
+        due, self._pending = self._pending, []
+        return due
+
+    # ------------------------------------------------------------------ judgement
+    def _track_acceleration(self, t_s: float, vel: np.ndarray) -> None:
+        """A person's sense of how the motion is bending: a smoothed finite difference."""
+        last = self._last
+        if last is not None and t_s > last.t_s:
+            dt = t_s - last.t_s
+            raw = (vel - last.vel_enu_m_s) / dt
+            w = min(1.0, dt / self.policy.accel_time_constant_s)
+            self._accel = (1 - w) * self._accel + w * raw
+        self._last = TrajectorySample(t_s, np.zeros(3), vel.copy())
+
+    def _extrapolate(self, pos: np.ndarray, vel: np.ndarray, tau_s: float) -> np.ndarray:
+        return pos + vel * tau_s + 0.5 * self._accel * tau_s ** 2
+
+    def _judge(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> tuple[Key, str] | None:
+        if "stall" not in self._judged and t_s >= self.policy.stall_check_s:
+            self._judged.add("stall")
+            if vel[0] < self.policy.stall_speed_m_s and pos[0] < self._gates[0].x_slab_m[0]:
+                return Key.W, "not moving forward"
+        for gate in self._gates:
+            if gate.name in self._judged:
+                continue
+            x0 = gate.x_slab_m[0]
+            if pos[0] > gate.x_slab_m[1]:
+                self._judged.add(gate.name)  # already past it
+                continue
+            if vel[0] <= 1e-3 or (x0 - pos[0]) / vel[0] > self.policy.gate_lookahead_s:
+                if t_s > self._expected_time(x0) + self.policy.lag_slack_s:
+                    self._judged.add(gate.name)
+                    return Key.W, f"late for gate {gate.name}"
+                return None  # not close yet: nothing else to judge before this gate
+            self._judged.add(gate.name)
+            t_cross = max(0.0, (x0 - pos[0]) / vel[0])
+            key = self._gate_key(gate, self._extrapolate(pos, vel, t_cross))
+            return (key, f"gate {gate.name}") if key is not None else None
+        if "landing" not in self._judged and t_s >= self.policy.landing_judge_fraction * self.flight_duration_s:
+            self._judged.add("landing")
+            # a landing drone brakes to rest: on average it covers half its speed times the time left
+            remaining = max(0.0, self.flight_duration_s - t_s)
+            key = self._landing_key(pos + 0.5 * vel * remaining)
+            return (key, "landing") if key is not None else None
+        return None
+
+    def _expected_time(self, x_m: float) -> float:
+        """When steady progress from start to target would reach x_m."""
+        x_start, x_target = self.scenario.start_pos_enu_m[0], self.scenario.target_pos_enu_m[0]
+        return self.flight_duration_s * (x_m - x_start) / (x_target - x_start)
+
+    def _gate_key(self, gate: Gate, crossing: np.ndarray) -> Key | None:
+        m = self.policy.gate_margin_m
+        (ylo, yhi), (zlo, zhi) = gate.opening_y_m, gate.opening_z_m
+        if crossing[2] > zhi - m:
+            return Key.DOWN
+        if crossing[2] < zlo + m:
+            return Key.UP
+        if crossing[1] > yhi - m:
+            return Key.D
+        if crossing[1] < ylo + m:
+            return Key.A
+        return None
+
+    def _landing_key(self, predicted: np.ndarray) -> Key | None:
+        err = self.scenario.target_pos_enu_m - predicted
+        m = self.policy.landing_margin_m
+        axis = int(np.argmax(np.abs(err)))
+        if abs(err[axis]) <= m:
+            return None
+        return {(0, True): Key.W, (0, False): Key.S, (1, True): Key.A, (1, False): Key.D,
+                (2, True): Key.UP, (2, False): Key.DOWN}[(axis, bool(err[axis] > 0))]
+
+
+def plan_samples(plan_x: np.ndarray, dt_s: float) -> list[TrajectorySample]:
+    """The plan's states as the samples an operator would see, x_t at t * dt."""
+    return [TrajectorySample(t * dt_s, x[0:3].copy(), x[3:6].copy()) for t, x in enumerate(plan_x)]

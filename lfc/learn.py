@@ -1,0 +1,126 @@
+"""`lfc learn`: the offline teaching loop with the simulated operator (no MAVLink).
+
+    lfc learn --scenario paper --cost {4d,7d} --teacher sim [--slip-rate P] [--filter {on,off}]
+              [--seed N] [--max-flights K] [--combine-cuts] [--json]
+
+The last stdout line with --json is one JSON object (see README.md). Exit 0 on success of
+the task, 1 if it was not learnt within --max-flights, 2 on bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lfc learn", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", default="paper", help="scenario name (scenarios/NAME.toml) or path")
+    p.add_argument("--cost", choices=("4d", "7d"), default="4d")
+    p.add_argument("--teacher", choices=("sim",), default="sim")
+    p.add_argument("--slip-rate", type=_probability, default=0.2, help="operator error rate (0 = no slips)")
+    p.add_argument("--filter", choices=("on", "off"), default="on", help="correction filter (models/filter.onnx)")
+    p.add_argument("--filter-model", default=None, help="path of the ONNX filter (default models/filter.onnx)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-flights", type=_positive_int, default=20)
+    p.add_argument("--combine-cuts", action="store_true",
+                   help="sum a flight's corrections into one cut (the reference implementation's choice)")
+    p.add_argument("--json", action="store_true", help="print one JSON summary line last")
+    return p
+
+
+def _probability(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1]: {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
+    return v
+
+
+def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filter_on: bool = True,
+        seed: int = 0, max_flights: int = 20, combine_cuts: bool = False, filter_model: str | None = None):
+    """Run one offline session; returns (summary dict, flight records)."""
+    from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, PassThroughFilter
+    from companion.scenario import load_scenario
+    from companion.session import TeachingSession, fly_offline
+    from companion.slips import OperatorModel
+    from companion.teacher import SimulatedOperator
+
+    scn = load_scenario(scenario)
+    correction_filter = (CorrectionFilter.load(filter_model or DEFAULT_MODEL_PATH) if filter_on
+                         else PassThroughFilter())
+    session = TeachingSession(scn, cost, combine_cuts=combine_cuts)
+    teacher = SimulatedOperator(scn, model=OperatorModel(slip_rate=slip_rate), seed=seed)
+    records = fly_offline(session, teacher, correction_filter, max_flights)
+    last = records[-1]
+    verdicts = [v for r in records for v in r.verdicts]
+    timings = [r.timing for r in records if r.timing is not None]
+
+    def median(values):
+        return round(statistics.median(values), 3) if values else None
+
+    summary = {
+        "scenario": scn.name, "cost": cost, "seed": seed, "success": last.success,
+        "iterations": len(records),
+        "corrections": {"received": sum(len(r.presses) for r in records),
+                        "accepted": sum(v.accepted for v in verdicts),
+                        "rejected": sum(not v.accepted for v in verdicts)},
+        "cuts": {"applied": sum(o.accepted for r in records for o in r.outcomes),
+                 "rejected": sum(not o.accepted for r in records for o in r.outcomes)},
+        "theta": [round(v, 6) for v in last.theta],
+        "gates_passed": last.gates_passed,
+        "landing_error_m": round(last.landing_error_m, 4) if math.isfinite(last.landing_error_m) else None,
+        "timing_ms": {"iteration_median": median([t.iteration_ms for t in timings]),
+                      "plan_median": median([t.plan_ms for t in timings]),
+                      "cut_median": median([t.cut_ms for t in timings]),
+                      "mve_median": median([t.mve_ms for t in timings])},
+        "filter": "on" if filter_on else "off", "slip_rate": slip_rate,
+    }
+    return summary, records
+
+
+def format_table(records) -> str:
+    """A readable per-flight table."""
+    lines = [f"{'k':>3} {'theta':<44} {'gates':<7} {'land_m':>7} {'presses (key@s, x = not meant)':<40} cuts"]
+    for r in records:
+        theta = "(" + ", ".join(f"{v:+.3f}" for v in r.theta) + ")"
+        gates = "".join("Y" if g else "n" for g in r.gates_passed)
+        presses = " ".join(f"{p.key.name}@{p.t_s:.1f}{'' if p.meant else 'x'}" for p in r.presses)
+        cuts = f"{sum(o.accepted for o in r.outcomes)}/{len(r.outcomes)}" if r.outcomes else "-"
+        land = f"{r.landing_error_m:7.2f}" if math.isfinite(r.landing_error_m) else "    inf"
+        lines.append(f"{r.k:>3} {theta:<44} {gates:<7} {land} {presses:<40} {cuts}"
+                     + ("  success" if r.success else ""))
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    from companion.filter import FilterError
+    from companion.scenario import ScenarioError
+    try:
+        summary, records = run(args.scenario, args.cost, args.slip_rate, args.filter == "on", args.seed,
+                               args.max_flights, args.combine_cuts, args.filter_model)
+    except (ScenarioError, FilterError) as err:
+        print(f"lfc learn: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table(records))
+        print(f"{'learnt' if summary['success'] else 'not learnt'} in {summary['iterations']} flights; "
+              f"theta = {summary['theta']}")
+    return 0 if summary["success"] else 1
