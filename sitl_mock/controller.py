@@ -51,15 +51,22 @@ class ControllerGains:
     vel_xy_max_m_s: float = _p(12.0, "m/s", 0.1, 50.0, "MPC_XY_VEL_MAX")
     vel_up_max_m_s: float = _p(5.0, "m/s", 0.1, 50.0, "MPC_Z_VEL_MAX_UP")
     vel_down_max_m_s: float = _p(3.0, "m/s", 0.1, 50.0, "MPC_Z_VEL_MAX_DN")
-    tilt_max_rad: float = _p(0.6, "rad", 0.05, 1.5, "MPC_TILTMAX_AIR")
+    acc_fb_xy_max_m_s2: float = _p(5.0, "m/s^2", 0.1, 50.0,
+                                   "horizontal acceleration the feedback alone may ask for (MPC_ACC_HOR_MAX)")
+    tilt_max_rad: float = _p(1.0, "rad", 0.05, 1.5, "MPC_TILTMAX_AIR")
     thrust_min_ratio: float = _p(0.12, "1", 0.0, 1.0, "MPC_THR_MIN, of full collective thrust")
     thrust_max_ratio: float = _p(0.95, "1", 0.1, 1.0, "MPC_THR_MAX, of full collective thrust")
-    att_rp_p: float = _p(4.0, "1/s", 0.0, 100.0, "MC_ROLL_P, MC_PITCH_P")
+    att_rp_p: float = _p(6.0, "1/s", 0.0, 100.0, "MC_ROLL_P, MC_PITCH_P")
     att_yaw_p: float = _p(1.0, "1/s", 0.0, 100.0, "MC_YAW_P")
-    rate_rp_p: float = _p(8.0, "1/s", 0.0, 500.0, "MC_ROLLRATE_P (as angular acceleration)")
+    rate_rp_p: float = _p(12.0, "1/s", 0.0, 500.0, "MC_ROLLRATE_P (as angular acceleration)")
     rate_yaw_p: float = _p(2.0, "1/s", 0.0, 500.0, "MC_YAWRATE_P (as angular acceleration)")
     rate_rp_max_rad_s: float = _p(3.5, "rad/s", 0.1, 30.0, "MC_ROLLRATE_MAX")
     rate_yaw_max_rad_s: float = _p(1.0, "rad/s", 0.1, 30.0, "MC_YAWRATE_MAX")
+    acc_ff_lead_s: float = _p(0.2, "s", 0.0, 1.0,
+                              "not in PX4: extrapolate the acceleration feed-forward by this much along the "
+                              "setpoint stream's jerk, to make up for the attitude lag of this heavy-inertia "
+                              "airframe (0 = PX4's behaviour)")
+    jerk_max_m_s3: float = _p(30.0, "m/s^3", 0.0, 1000.0, "limit of the jerk estimated from the stream")
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -81,6 +88,10 @@ class Controller:
         self.gains = gains or ControllerGains()
         self._integ = [0.0, 0.0, 0.0]
         self.last_acc_sp_enu_m_s2 = (0.0, 0.0, 0.0)
+        self._t_s = 0.0  # controller time, advanced by dt
+        self._sp_prev: Setpoint | None = None
+        self._sp_t_s = 0.0
+        self._jerk = (0.0, 0.0, 0.0)
         p = self.plant
         # 70 % of the angular acceleration the rotors can give around hover: what the
         # square-root attitude law may plan with, so that it stops without overshoot
@@ -90,11 +101,15 @@ class Controller:
                            0.7 * 4.0 * t_diff * p.yaw_coeff_m / p.inertia_z_kg_m2)
 
     def reset(self) -> None:
-        """Forget the velocity integrators (on arming, on mode changes to the ground)."""
+        """Forget the velocity integrators and the stream's jerk (motors off or idle)."""
         self._integ = [0.0, 0.0, 0.0]
+        self._sp_prev, self._jerk = None, (0.0, 0.0, 0.0)
 
     def update(self, x, sp: Setpoint, dt: float) -> list[float]:
         """Rotor thrusts for state x (13 floats, ENU/FLU) and a setpoint; advances integrators by dt."""
+        self._t_s += dt
+        if sp is not self._sp_prev:
+            self._new_setpoint(sp)
         acc = self._acceleration(x, sp, dt)
         self.last_acc_sp_enu_m_s2 = acc
         f, b3 = self._thrust_vector(acc)
@@ -105,20 +120,32 @@ class Controller:
         torque = self._torque(x[10:13], rates)
         return self._mix(f, torque)
 
+    def _new_setpoint(self, sp: Setpoint) -> None:
+        """Estimate the stream's jerk from consecutive acceleration setpoints (for acc_ff_lead_s)."""
+        prev, g = self._sp_prev, self.gains
+        age = self._t_s - self._sp_t_s
+        jerk = [0.0, 0.0, 0.0]
+        if prev is not None and 0.0 < age <= 0.2 and g.acc_ff_lead_s > 0.0:
+            for i in range(3):
+                a1, a0 = sp.acc_enu_m_s2[i], prev.acc_enu_m_s2[i]
+                if _finite(a1) and _finite(a0):
+                    jerk[i] = _clamp((a1 - a0) / age, -g.jerk_max_m_s3, g.jerk_max_m_s3)
+        self._sp_prev, self._sp_t_s, self._jerk = sp, self._t_s, tuple(jerk)
+
     def _acceleration(self, x, sp: Setpoint, dt: float) -> tuple[float, float, float]:
         g = self.gains
-        out = []
+        lead = g.acc_ff_lead_s + (self._t_s - self._sp_t_s)
+        fb, ff = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
         for i in range(3):
             kp, kv, ki = (g.pos_xy_p, g.vel_xy_p, g.vel_xy_i) if i < 2 else (g.pos_z_p, g.vel_z_p, g.vel_z_i)
             p_sp, v_ff, a_ff = sp.pos_enu_m[i], sp.vel_enu_m_s[i], sp.acc_enu_m_s2[i]
-            a_ff = a_ff if _finite(a_ff) else 0.0
+            ff[i] = a_ff + lead * self._jerk[i] if _finite(a_ff) else 0.0
             if _finite(p_sp):
                 v_sp = _sqrt_p(p_sp - x[i], kp, g.brake_acc_m_s2) + (v_ff if _finite(v_ff) else 0.0)
             elif _finite(v_ff):
                 v_sp = v_ff
-            elif _finite(sp.acc_enu_m_s2[i]):
-                out.append(a_ff)
-                continue
+            elif _finite(a_ff):
+                continue  # acceleration alone
             else:
                 v_sp = 0.0
             if i < 2:
@@ -127,8 +154,11 @@ class Controller:
                 v_sp = _clamp(v_sp, -g.vel_down_max_m_s, g.vel_up_max_m_s)
             err = v_sp - x[3 + i]
             self._integ[i] = _clamp(self._integ[i] + ki * err * dt, -g.vel_i_max_m_s2, g.vel_i_max_m_s2)
-            out.append(kv * err + self._integ[i] + a_ff)
-        return out[0], out[1], out[2]
+            fb[i] = kv * err + self._integ[i]
+        horiz = math.hypot(fb[0], fb[1])
+        if horiz > g.acc_fb_xy_max_m_s2:  # feedback alone never asks for a steep tilt
+            fb[0], fb[1] = fb[0] * g.acc_fb_xy_max_m_s2 / horiz, fb[1] * g.acc_fb_xy_max_m_s2 / horiz
+        return fb[0] + ff[0], fb[1] + ff[1], fb[2] + ff[2]
 
     def _thrust_vector(self, acc) -> tuple[float, tuple[float, float, float]]:
         """Collective thrust (N) and desired body z axis (ENU) for an acceleration setpoint."""
