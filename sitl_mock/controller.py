@@ -13,6 +13,15 @@ TrajectorySetpoint: per axis, position given -> position control with velocity a
 acceleration as feed-forward; else velocity given -> velocity control with acceleration
 feed-forward; else acceleration alone; else the axis brakes to zero velocity.
 Setpoints for hold, take-off and land behaviours are built by the helpers at the end.
+
+Two departures from PX4, both because this airframe (paper defaults: J = 1 kg m^2,
+l = 1 m, so at most ~2.5 rad/s^2 of roll/pitch acceleration around hover) turns slowly:
+- the feedback part of the horizontal acceleration is capped (acc_fb_xy_max_m_s2) while
+  the feed-forward may tilt up to tilt_max_rad, and attitude errors use a square-root
+  law that never asks for more angular acceleration than the rotors have;
+- the acceleration feed-forward is extrapolated by acc_ff_lead_s along the jerk of the
+  setpoint stream, which makes up for the attitude loop's lag (0 gives PX4's behaviour).
+With them a planner plan of the paper is flown to ~0.15 m RMS; without the lead ~0.7 m.
 """
 from __future__ import annotations
 

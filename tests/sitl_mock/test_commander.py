@@ -149,3 +149,22 @@ def test_that_parameters_are_range_checked():
     assert not store.set("COM_OBL_RC_ACT", 2.5)
     assert not store.set("NO_SUCH", 1.0)
     assert store.from_wire("COM_OBL_RC_ACT", store.wire_value("COM_OBL_RC_ACT"), 6) == 0.0
+
+
+def test_that_the_parser_never_raises_on_arbitrary_bytes():
+    import collections
+    import random
+
+    from sitl_mock.link import Parser
+    counters = collections.Counter()
+    parser = Parser(counters)
+    rng = random.Random(0)
+    frame = bytes(mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3).pack(mavlink.MAVLink(None)))
+    for _ in range(3000):
+        data = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 300)))
+        if rng.random() < 0.3:
+            data = frame[:rng.randint(0, len(frame))] + data
+        for msg in parser.parse(data):
+            assert msg.get_type() not in ("BAD_DATA",) and not msg.get_type().startswith("UNKNOWN")
+    assert len(parser.parse(frame)) == 1  # a good frame after all that garbage still parses
+    assert counters["rx_datagrams"] == 3001

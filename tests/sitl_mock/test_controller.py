@@ -97,3 +97,28 @@ def test_that_the_mixer_output_respects_rotor_limits_under_extreme_demands():
 def test_that_gains_are_validated():
     with pytest.raises(ValueError):
         ControllerGains(pos_xy_p=-1.0)
+
+
+def test_that_a_hover_in_seeded_gusts_stays_close():
+    from sitl_mock.physics import WindParams
+    params = PlantParams()
+    plant = Plant(params, hover_state((0, 0, 10)), wind=WindParams(gust_std_m_s=3.0), seed=5)
+    ctrl = Controller(params)
+    sp = hold_setpoint((0, 0, 10), 0.0)
+    worst = 0.0
+    for k in range(30 * 250):
+        plant.step(ctrl.update(plant.estimate(), sp, params.dt_s), params.dt_s)
+        worst = max(worst, math.dist(plant.state[:3], (0, 0, 10)))
+    assert 0.01 < worst < 1.0  # the wind does push, the hold does hold
+
+
+def test_that_without_the_lead_the_controller_is_plain_px4_feed_forward():
+    ctrl = Controller(PlantParams(), ControllerGains(acc_ff_lead_s=0.0))
+    x = hover_state((0, 0, 5))
+    ctrl.update(x, Setpoint((0, 0, 5), (0, 0, 0), (0.0, 0, 0)), 0.004)
+    ctrl.update(x, Setpoint((0, 0, 5), (0, 0, 0), (1.0, 0, 0)), 0.02)
+    assert ctrl.last_acc_sp_enu_m_s2[0] == pytest.approx(1.0)
+    lead = Controller(PlantParams())
+    lead.update(x, Setpoint((0, 0, 5), (0, 0, 0), (0.0, 0, 0)), 0.004)
+    lead.update(x, Setpoint((0, 0, 5), (0, 0, 0), (1.0, 0, 0)), 0.02)
+    assert lead.last_acc_sp_enu_m_s2[0] == pytest.approx(1.0 + 0.2 * 30.0)  # jerk 50 clipped to 30

@@ -112,3 +112,18 @@ def test_that_a_min_jerk_plan_streamed_at_50_hz_is_tracked(client, vehicle, fly_
     error, flown = fly_plan(client, pos, vel, dt)
     assert len(flown) > 200
     assert error <= 0.3, error
+
+
+def test_that_the_vehicle_also_answers_a_second_peer(client, vehicle):
+    from sitl_mock.client import Client
+    from sitl_mock.link import mavlink
+    other = Client(sys_id=255, comp_id=190)
+    try:
+        other.vehicle_addr = client.wait_for("HEARTBEAT") and client.vehicle_addr
+        other.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+        hb = other.wait_for("HEARTBEAT", timeout_s=5.0)
+        assert hb.get_srcSystem() == 1
+        assert other.command(400, 1) == 0 and vehicle.commander.armed
+        client.wait_for("HEARTBEAT", cond=lambda m: m.base_mode == 129)  # the first peer sees it too
+    finally:
+        other.close()
