@@ -111,6 +111,7 @@ def test_that_a_min_jerk_plan_streamed_at_50_hz_is_tracked(client, vehicle, fly_
     pos, vel, dt = min_jerk((-16.0, 0.0, 4.0), (-4.0, -3.0, 9.0), 5.0, n=51)
     error, flown = fly_plan(client, pos, vel, dt)
     assert len(flown) > 200
+    print(f"min-jerk tracking over UDP: RMS {error:.3f} m")
     assert error <= 0.3, error
 
 

@@ -83,9 +83,9 @@ def test_that_an_open_loop_sequence_agrees_with_the_planner_model_within_euler_e
     err_coarse = np.abs(coarse - ours).max()
     err_fine = np.abs(fine - ours).max()
     # explicit Euler converges at first order to the exact flow the RK4 plant integrates
-    assert err_coarse < 0.5
+    assert err_coarse < 0.2  # measured 0.08 (positions 0.075 m after 2 s)
     assert err_fine < err_coarse / 5
-    assert np.abs(coarse[:, :3] - ours[:, :3]).max() < 0.3
+    assert np.abs(coarse[:, :3] - ours[:, :3]).max() < 0.15
 
 
 def test_that_the_mixer_matches_eq_2_and_unmix_inverts_it():
