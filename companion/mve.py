@@ -4,10 +4,11 @@ The ellipsoid is {E w + d : |w| <= 1} with E symmetric positive definite; it is 
 
     max  log det E   s.t.  |E h_i| + h_i^T d <= b_i   for every row i,
 
-solved here in numpy by a barrier method: for t = t0, 10 t0, ... minimise
+solved here in numpy by a barrier method: for t = m, 10 m, ... minimise
     -t log det E - sum_i log(b_i - h_i^T d - |E h_i|)
 by damped Newton steps in (d, vech E), warm-started along the path. E enters every
-constraint linearly (E h_i = M_i vech E), so gradients and Hessians are exact and cheap.
+constraint linearly (E h_i = B(h_i) vech E), so gradients and Hessians are exact; they are
+formed in closed form on n x n matrices (see `_Basis`), a few dozen numpy calls per step.
 The duality gap after the last stage is at most m / t (m rows); the centre d is the
 cutting-plane learner's next theta and det E gives the volume (the learner's uncertainty).
 """
@@ -60,30 +61,62 @@ def chebyshev_centre(h: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 class _Basis:
-    """vech <-> symmetric matrix, and the linear maps M_i with E h_i = M_i vech(E)."""
+    """vech <-> symmetric matrix, and index tables for the closed-form derivatives.
+
+    vech E = (E_ab for a <= b). The k-th basis matrix is B_k = s_k S_ab with
+    S_ab = e_a e_b^T + e_b e_a^T and s_k = 1/2 on the diagonal, 1 off it, so that
+    E = sum_k e_k B_k. For symmetric X, Y and k = (a, b), l = (c, d):
+
+        tr(X B_k Y B_l) = s_k s_l (X_ad Y_bc + X_ac Y_bd + X_bd Y_ac + X_bc Y_ad),
+
+    which gives the Hessian of log det E (X = Y = E^-1) and the weighted sum of the
+    second derivatives of |E h_i| (X = sum_i c_i h_i h_i^T, Y = I) by fancy indexing on
+    n x n matrices, without any (m, n, p) tensor.
+    """
 
     def __init__(self, n: int):
         self.n = n
         self.rows, self.cols = np.triu_indices(n)
         self.p = len(self.rows)
         self.diag = self.rows == self.cols
-        basis = np.zeros((self.p, n, n))
-        basis[np.arange(self.p), self.rows, self.cols] = 1.0
-        basis[np.arange(self.p), self.cols, self.rows] = 1.0
-        self.basis = basis  # B_k, (p, n, n)
+        self.scale = np.where(self.diag, 0.5, 1.0)  # s_k
+        self.outer_scale = np.outer(self.scale, self.scale)
+        a, b = self.rows[:, None] * n, self.cols[:, None] * n
+        c, d = self.rows[None, :], self.cols[None, :]
+        # raveled positions of X_ad, X_ac, X_bd, X_bc over the (k, l) grid
+        self._ad, self._ac = (a + d).ravel(), (a + c).ravel()
+        self._bd, self._bc = (b + d).ravel(), (b + c).ravel()
+        self._vech = self.rows * n + self.cols
+        self._unvech = np.empty(n * n, dtype=np.int64)
+        self._unvech[self.rows * n + self.cols] = np.arange(self.p)
+        self._unvech[self.cols * n + self.rows] = np.arange(self.p)
+        self.eye = np.eye(n)
 
     def mat(self, e: np.ndarray) -> np.ndarray:
-        m = np.zeros((self.n, self.n))
-        m[self.rows, self.cols] = e
-        m[self.cols, self.rows] = e
-        return m
+        """The symmetric matrix with upper triangle e."""
+        return e[self._unvech].reshape(self.n, self.n)
 
     def vech(self, m: np.ndarray) -> np.ndarray:
-        return m[self.rows, self.cols].copy()
+        """The upper triangle of m, row by row."""
+        return m.ravel()[self._vech]
 
-    def maps(self, h: np.ndarray) -> np.ndarray:
-        """M_i for every row h_i: (m, n, p) with M_i[:, k] = B_k h_i."""
-        return np.einsum("kab,ib->iak", self.basis, h)
+    def trace_pair(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """[tr(X B_k Y B_l)]_kl for symmetric X, Y; (p, p)."""
+        xf, yf = x.ravel(), y.ravel()
+        k = xf[self._ad] * yf[self._bc] + xf[self._ac] * yf[self._bd]
+        k += xf[self._bd] * yf[self._ac] + xf[self._bc] * yf[self._ad]
+        return self.outer_scale * k.reshape(self.p, self.p)
+
+    def trace_self(self, x: np.ndarray) -> np.ndarray:
+        """trace_pair(x, x), with half the indexing."""
+        xf = x.ravel()
+        k = xf[self._ad] * xf[self._bc] + xf[self._ac] * xf[self._bd]
+        return 2.0 * self.outer_scale * k.reshape(self.p, self.p)
+
+    def grad_norms(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """[w_i . B_k h_i]_ik for rows w_i = E h_i, h_i; (m, p): |w_i| times d|E h_i| / d vech E."""
+        r, c = self.rows, self.cols
+        return self.scale * (w[:, r] * h[:, c] + w[:, c] * h[:, r])
 
 
 _BASES: dict[int, _Basis] = {}
@@ -95,26 +128,30 @@ def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol
 
     `start`, if given and strictly inside, is the warm start (e.g. the last ellipsoid
     shrunk into a new cut); otherwise a Chebyshev ball (one LP) is. MVEError if the
-    polytope is empty or has no interior.
+    polytope is empty or has no interior, or if H, b are malformed.
     """
     h = np.asarray(h, dtype=float)
     b = np.asarray(b, dtype=float)
+    if h.ndim != 2 or b.shape != (h.shape[0],) or not (np.all(np.isfinite(h)) and np.all(np.isfinite(b))):
+        raise MVEError(f"mve needs H (m, n) and b (m,) of finite numbers, got {h.shape} and {b.shape}")
     m, n = h.shape
-    basis = _BASES.setdefault(n, _Basis(n))
+    basis = _BASES.get(n)
+    if basis is None:
+        basis = _BASES[n] = _Basis(n)
     d, e = _strict_start(h, b, start, basis)
-    maps = basis.maps(h)  # (m, n, p)
-    mtm = np.einsum("iak,ial->ikl", maps, maps)  # (m, p, p)
-    t = float(m)
-    steps = 0
-    while True:
-        d, e, k = _centre(h, b, maps, mtm, basis, d, e, t, max_newton - steps)
-        steps += k
-        if m / t < gap_tol:
-            break
-        if steps >= max_newton:
-            raise MVEError(f"maximum-volume ellipsoid: no convergence in {max_newton} Newton steps")
-        t *= 50.0
+    d, e, steps = _path(h, b, basis, d, e, T0_PER_ROW * m, m / gap_tol, max_newton)
     return Ellipsoid(centre=d, shape=basis.mat(e), newton_steps=steps)
+
+
+# Barrier schedule. t grows by T_FACTOR each time the centring of the current stage is
+# rough enough (Newton decrement below STAGE_DECREMENT); at the last stage (t = m / gap_tol,
+# duality gap <= gap_tol) it is polished to FINAL_DECREMENT. Near the end the slacks are
+# O(1/t), so a decrement of 1e-4 moves the centre by far less than gap_tol.
+T0_PER_ROW = 1.0  # first barrier weight t, per constraint row
+T_FACTOR = 10.0  # growth of t between stages
+STAGE_DECREMENT = 1.0  # Newton decrement that ends an intermediate stage
+FINAL_DECREMENT = 1e-4  # ... and the last one
+ARMIJO = 0.25
 
 
 def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
@@ -141,55 +178,78 @@ def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
     return centre, basis.vech(0.5 * radius * np.eye(len(centre)))
 
 
-def _centre(h, b, maps, mtm, basis, d, e, t, budget) -> tuple[np.ndarray, np.ndarray, int]:
-    """Newton's method on -t log det E - sum log s_i from a strictly feasible point."""
+def _path(h, b, basis, d, e, t, t_final, budget) -> tuple[np.ndarray, np.ndarray, int]:
+    """Barrier path following from a strictly feasible (d, vech E): damped Newton steps on
+    -t log det E - sum log s_i, s_i = b_i - h_i.d - |E h_i|, raising t to t_final.
+
+    The gradient and Hessian are affine in t, so when a stage ends the next stage's first
+    Newton step reuses them (`steps` counts the Hessians built)."""
     n = len(d)
-    p = basis.p
-    f_val = _barrier(h, b, maps, basis, d, e, t)
-    for k in range(1, budget + 1):
-        emat = basis.mat(e)
+    emat = basis.mat(e)
+    logdet, logs, w, nw, s = _barrier_parts(h, b, d, emat)
+    steps = 0
+    while steps < budget:
+        steps += 1
         einv = np.linalg.inv(emat)
-        w = np.einsum("iak,k->ia", maps, e)  # E h_i
-        nw = np.linalg.norm(w, axis=1)
-        s = b - h @ d - nw
-        uvec = np.einsum("iak,ia->ik", maps, w) / nw[:, None]  # d|E h_i| / d vech E
-        grad = np.empty(n + p)
-        c_mats = np.einsum("ab,kbc->kac", einv, basis.basis)  # E^-1 B_k
-        grad[n:] = -t * np.einsum("kaa->k", c_mats) + (uvec / s[:, None]).sum(0)
-        grad[:n] = (h / s[:, None]).sum(0)
-        jac = np.hstack([h, uvec]) / s[:, None]
-        hess = jac.T @ jac
-        hess[n:, n:] += t * np.einsum("kab,lba->kl", c_mats, c_mats)
-        curv = (mtm - np.einsum("ik,il->ikl", uvec, uvec)) / (nw * s)[:, None, None]
-        hess[n:, n:] += curv.sum(0)
-        try:
-            delta = -np.linalg.solve(hess, grad)
-        except np.linalg.LinAlgError:
-            raise MVEError("singular Newton system in the ellipsoid solver") from None
-        decrement = float(-grad @ delta)
-        if decrement < 1e-8:
-            return d, e, k
+        uvec = basis.grad_norms(w, h) / nw[:, None]  # d |E h_i| / d vech E, (m, p)
+        inv_s = 1.0 / s
+        jac = np.empty((len(s), n + basis.p))
+        jac[:, :n] = h * inv_s[:, None]
+        jac[:, n:] = uvec * inv_s[:, None]
+        grad_s = jac.sum(0)  # gradient of -sum log s_i
+        hess_s = jac.T @ jac
+        c = inv_s / nw  # weights of the second derivatives of |E h_i|
+        hess_s[n:, n:] += basis.trace_pair((h * c[:, None]).T @ h, basis.eye) - (uvec * c[:, None]).T @ uvec
+        grad_ld = -2.0 * basis.scale * basis.vech(einv)  # gradient of -log det E
+        hess_ld = basis.trace_self(einv)
+        while True:
+            grad = grad_s.copy()
+            grad[n:] += t * grad_ld
+            hess = hess_s.copy()
+            hess[n:, n:] += t * hess_ld
+            try:
+                delta = -np.linalg.solve(hess, grad)
+            except np.linalg.LinAlgError:
+                raise MVEError("singular Newton system in the ellipsoid solver") from None
+            decrement = float(-grad @ delta)
+            if not (decrement >= 0 and math.isfinite(decrement)):
+                raise MVEError("non-descent Newton step in the ellipsoid solver")
+            f_val = -t * logdet - logs
+            last = t >= t_final
+            # at the last stage, also stop once the decrement is down to rounding of f
+            tol = max(FINAL_DECREMENT, 1e-13 * abs(f_val)) if last else STAGE_DECREMENT
+            if decrement >= tol:
+                break
+            if last:
+                return d, e, steps
+            t = min(t * T_FACTOR, t_final)
         alpha = 1.0
         while alpha > 1e-12:
-            d_new, e_new = d + alpha * delta[:n], e + alpha * delta[n:]
-            f_new = _barrier(h, b, maps, basis, d_new, e_new, t)
-            if f_new <= f_val - 0.25 * alpha * decrement:
+            d_new = d + alpha * delta[:n]
+            e_new = e + alpha * delta[n:]
+            emat_new = basis.mat(e_new)
+            parts = _barrier_parts(h, b, d_new, emat_new)
+            if parts is not None and -t * parts[0] - parts[1] <= f_val - ARMIJO * alpha * decrement:
                 break
             alpha *= 0.5
         else:
-            return d, e, k
-        d, e, f_val = d_new, e_new, f_new
-    return d, e, budget
+            if t >= t_final:
+                return d, e, steps  # no progress left at rounding level
+            raise MVEError("line search failed in the ellipsoid solver")
+        d, e, emat = d_new, e_new, emat_new
+        logdet, logs, w, nw, s = parts
+    raise MVEError(f"maximum-volume ellipsoid: no convergence in {budget} Newton steps")
 
 
-def _barrier(h, b, maps, basis, d, e, t) -> float:
-    """-t log det E - sum log s_i, +inf outside the domain."""
+def _barrier_parts(h, b, d, emat):
+    """(log det E, sum log s_i, E h_i, |E h_i|, s) at (d, E), or None outside the domain."""
     try:
-        chol = np.linalg.cholesky(basis.mat(e))
+        chol = np.linalg.cholesky(emat)
     except np.linalg.LinAlgError:
-        return math.inf
-    w = np.einsum("iak,k->ia", maps, e)
-    s = b - h @ d - np.linalg.norm(w, axis=1)
-    if np.any(s <= 0):
-        return math.inf
-    return float(-t * 2.0 * np.log(np.diag(chol)).sum() - np.log(s).sum())
+        return None
+    w = h @ emat
+    nw = np.sqrt((w * w).sum(1))
+    s = b - h @ d - nw
+    if not np.all(s > 0):
+        return None
+    return 2.0 * float(np.log(np.diagonal(chol)).sum()), float(np.log(s).sum()), w, nw, s

@@ -1,0 +1,118 @@
+"""Maximum-volume inscribed ellipsoid (companion/mve.py) against cvxpy, on thin polytopes, on empty ones."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.cost import cost_family
+from companion.mve import Ellipsoid, MVEError, chebyshev_centre, mve
+
+cp = pytest.importorskip("cvxpy")
+
+
+def _mve_cvxpy(h: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    """Independent answer: max log det E s.t. |E h_i| + h_i.d <= b_i (test-only)."""
+    n = h.shape[1]
+    e = cp.Variable((n, n), PSD=True)
+    d = cp.Variable(n)
+    cons = [cp.norm(e @ h[i]) + h[i] @ d <= b[i] for i in range(len(b))]
+    prob = cp.Problem(cp.Maximize(cp.log_det(e)), cons)
+    prob.solve(solver="CLARABEL")
+    assert prob.status == "optimal"
+    return np.asarray(d.value), float(np.linalg.slogdet(e.value)[1])
+
+
+def _box(family) -> tuple[np.ndarray, np.ndarray]:
+    r = family.dim
+    return np.vstack([np.eye(r), -np.eye(r)]), np.concatenate([family.omega0_hi, -family.omega0_lo])
+
+
+def _random_polytope(family, n_cuts: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Omega_0 and random cuts that all keep a known interior point."""
+    rng = np.random.default_rng(seed)
+    h, b = _box(family)
+    width = family.omega0_hi - family.omega0_lo
+    inner = family.omega0_lo + width * rng.uniform(0.2, 0.8, family.dim)
+    for _ in range(n_cuts):
+        normal = rng.normal(size=family.dim) / width
+        normal /= np.linalg.norm(normal)
+        slack = rng.uniform(0.02, 0.3) * float(np.abs(normal) @ width)
+        h, b = np.vstack([h, normal]), np.append(b, normal @ inner + slack)
+    return h, b
+
+
+@pytest.mark.parametrize("name,seed", [("4d", 0), ("4d", 1), ("4d", 2), ("7d", 0), ("7d", 1)])
+def test_that_mve_matches_cvxpy_on_random_polytopes(name, seed):
+    family = cost_family(name)
+    h, b = _random_polytope(family, n_cuts=12, seed=seed)
+    ours = mve(h, b)
+    centre, logdet = _mve_cvxpy(h, b)
+    width = family.omega0_hi - family.omega0_lo
+    assert np.max(np.abs(ours.centre - centre) / width) < 1e-4
+    assert abs(np.linalg.slogdet(ours.shape)[1] - logdet) < 1e-3
+    # inscribed: |E h_i| + h_i.d <= b_i
+    assert np.all(np.linalg.norm(h @ ours.shape, axis=1) + h @ ours.centre <= b + 1e-9)
+
+
+def test_that_a_warm_start_gives_the_same_ellipsoid_as_a_cold_one():
+    family = cost_family("4d")
+    h, b = _random_polytope(family, n_cuts=8, seed=5)
+    first = mve(h[:-1], b[:-1])
+    warm, cold = mve(h, b, start=first), mve(h, b)
+    width = family.omega0_hi - family.omega0_lo
+    assert np.max(np.abs(warm.centre - cold.centre) / width) < 1e-4
+    assert abs(warm.log_volume - cold.log_volume) < 1e-3
+
+
+def test_that_the_box_ellipsoid_is_the_box_centre_with_half_widths():
+    family = cost_family("7d")
+    ell = mve(*_box(family))
+    half = 0.5 * (family.omega0_hi - family.omega0_lo)
+    np.testing.assert_allclose(ell.centre, family.omega0_centre, atol=1e-4 * half.max())
+    np.testing.assert_allclose(np.diag(ell.shape), half, rtol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["4d", "7d"])
+def test_that_sixty_central_cuts_shrink_the_volume_monotonically(name):
+    family = cost_family(name)
+    rng = np.random.default_rng(42)
+    h, b = _box(family)
+    width = family.omega0_hi - family.omega0_lo
+    ell = mve(h, b)
+    volumes = [ell.log_volume]
+    for _ in range(60):
+        normal = rng.normal(size=family.dim) / width
+        normal /= np.linalg.norm(normal)
+        h, b = np.vstack([h, normal]), np.append(b, normal @ ell.centre)  # through the centre
+        ell = mve(h, b, start=ell)
+        assert np.all(np.isfinite(ell.centre)) and np.all(h @ ell.centre < b)
+        volumes.append(ell.log_volume)
+    assert np.all(np.diff(volumes) < 0)
+    assert volumes[-1] < volumes[0] - 10.0  # each central cut removes a fixed fraction
+
+
+def test_that_an_empty_polytope_raises_mve_error():
+    family = cost_family("4d")
+    h, b = _box(family)
+    h = np.vstack([h, [1.0, 0, 0, 0], [-1.0, 0, 0, 0]])
+    b = np.append(b, [-1.0, -1.0])  # theta_1 <= -1 and theta_1 >= 1
+    assert chebyshev_centre(h, b)[1] <= 0
+    with pytest.raises(MVEError):
+        mve(h, b)
+
+
+def test_that_malformed_input_raises_mve_error():
+    h, b = _box(cost_family("4d"))
+    with pytest.raises(MVEError):
+        mve(h, b[:-1])
+    with pytest.raises(MVEError):
+        mve(h, np.where(np.arange(len(b)) == 0, np.nan, b))
+
+
+def test_that_a_start_outside_the_polytope_still_solves():
+    family = cost_family("4d")
+    h, b = _random_polytope(family, n_cuts=6, seed=3)
+    far = Ellipsoid(np.array([7.9, -7.9, 7.9, 0.49]), np.eye(4) * 5.0)
+    ell = mve(h, b, start=far)
+    ref = mve(h, b)
+    assert np.max(np.abs(ell.centre - ref.centre) / (family.omega0_hi - family.omega0_lo)) < 1e-4
