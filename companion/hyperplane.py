@@ -48,15 +48,20 @@ class Hyperplane:
 
 
 def control_gradient_affine(x: np.ndarray, u: np.ndarray, family: CostFamily, terminal: TerminalCost,
-                            vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-    """G_t (T+1, 4, r) and g_t (T+1, 4) with grad_{u_t} J = G_t theta + g_t along (x, u)."""
+                            vehicle: VehicleParams, state_grad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """G_t (T+1, 4, r) and g_t (T+1, 4) with grad_{u_t} J = G_t theta + g_t along (x, u).
+
+    `state_grad` (T+2, 13), optional: the gradient of a theta-independent state cost
+    added to J (the planner's region penalty), so that g_t is the gradient of exactly
+    the objective the plan minimises."""
     n_t = len(u)
     a_mats, b_mats = jacobians(x[:-1], u, vehicle)
     phi_r = family.features_jac_r(x[:-1, IDX_R])  # (T+1, r, 3): stage t uses x_t
     phi_u = family.features_jac_u(u)  # (T+1, r, 4)
     r = family.dim
     big_lambda = np.zeros((NX, r))  # d lambda_{t+1} / d theta
-    small_lambda = terminal.gradient(x[-1])  # lambda_{T+1} at theta = 0
+    extra = np.zeros_like(x) if state_grad is None else state_grad
+    small_lambda = terminal.gradient(x[-1]) + extra[-1]  # lambda_{T+1} at theta = 0
     g_mat = np.empty((n_t, 4, r))
     g_vec = np.empty((n_t, 4))
     for t in range(n_t - 1, -1, -1):
@@ -67,7 +72,7 @@ def control_gradient_affine(x: np.ndarray, u: np.ndarray, family: CostFamily, te
             at = a_mats[t].T
             big_lambda = at @ big_lambda
             big_lambda[IDX_R] += phi_r[t].T
-            small_lambda = at @ small_lambda
+            small_lambda = at @ small_lambda + extra[t]
     return g_mat, g_vec
 
 

@@ -7,11 +7,17 @@ variables z = [u_0, x_1, u_1, x_2, ..., u_T, x_{T+1}] with OSQP,
     min  1/2 (z - zbar)^T P (z - zbar) + grad J(zbar)^T (z - zbar)
     s.t. x_{t+1} = A_t x_t + B_t u_t + c_t        (linearised dynamics, x_0 fixed)
          thrust bounds, |u_t - ubar_t| <= trust    (box on u)
-         region bounds on every position r_t       (box on r)
+         region box widened by region_hard_slack_m (a safety net, never active at a solution)
 
 and takes the step on the controls with a backtracking line search on the true cost
 of the nonlinear rollout (single shooting: every plan it returns is exactly the
-model's trajectory). P is the exact Hessian of the cost (J is quadratic in x and u);
+model's trajectory). The scenario region enters as an exterior quadratic penalty
+P = w sum_t |distance outside the region|^2 (theta-independent): with hard state bounds
+their multipliers would be missing from the hyperplane's gradient (the cut of eq. 6 then
+no longer passes through theta_k when the plan touches the region, e.g. hovering at the
+start, which lies on the region's face); with the penalty, `hyperplane` differentiates
+exactly the objective planned for. Plans stay within a few mm of the region.
+P is the exact Hessian of the cost (J is quadratic in x and u);
 negative curvature from theta_i < 0 (a concave stage cost) is replaced by its absolute
 value (a convex model of a non-convex problem, kept sound by the line search and the
 region bounds). The QP's sparsity pattern is built once per problem shape; every later
@@ -53,7 +59,8 @@ class PlannerSettings:
     min_curvature: float = 1e-4  # floor of the model's Hessian entries
     armijo: float = 1e-4
     max_backtracks: int = 10
-    region_penalty: float = 1e3  # merit weight of a rollout's region violation (per m)
+    region_weight: float = 1e4  # exterior penalty w * (distance outside the region)^2 per sample
+    region_hard_slack_m: float = 1.0  # hard QP bounds this far outside the region (a safety net)
     gain_refresh: int = 1000  # recompute the rollout's LQR gains every this many SQP iterations
     osqp_eps_abs: float = 1e-3  # each QP only gives a step direction; the line search judges it
     osqp_eps_rel: float = 1e-3
@@ -153,11 +160,12 @@ class Planner:
         self._term_ij = (ti, tj)
         # bounds
         s = self.settings
-        self._pos_lo = self.scenario.region_lo_m + s.region_margin_m
-        self._pos_hi = self.scenario.region_hi_m - s.region_margin_m
+        self._pos_lo = self.scenario.region_lo_m - s.region_hard_slack_m
+        self._pos_hi = self.scenario.region_hi_m + s.region_hard_slack_m
 
-    def _p_values(self, theta: np.ndarray) -> np.ndarray:
-        """Values of P in source order: model Hessian (convexified), see module docstring."""
+    def _p_values(self, theta: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
+        """Values of P in source order: model Hessian (convexified), see module docstring;
+        with x, the region penalty's curvature where x_1..x_{T+1} lie outside the region."""
         s = self.settings
         diag = np.full((self.horizon + 1, NU + NX), s.min_curvature)
         hu = max(abs(self.family.hessian_u(theta)), s.min_curvature)
@@ -166,6 +174,8 @@ class Planner:
         diag[:-1, NU:NU + 3] = hr  # stage cost on x_1..x_T
         term_diag = np.diag(self.terminal.hessian)
         diag[-1, NU:] = np.maximum(term_diag, s.min_curvature)  # x_{T+1}: terminal cost only
+        if x is not None:
+            diag[:, NU:NU + 3] += 2.0 * s.region_weight * (self.region_excess(x[1:]) != 0)
         return np.concatenate([diag.ravel(), self._p_offdiag_vals])
 
     def _a_values(self, a_mats: np.ndarray, b_mats: np.ndarray) -> np.ndarray:
@@ -188,13 +198,24 @@ class Planner:
         g[:, :NU] = self.family.hessian_u(theta) * u
         g[:-1, NU:NU + 3] = self.family.grad_r(theta, x[1:-1, IDX_R])
         g[-1, NU:] = self.terminal.gradient(x[-1])
+        g[:, NU:] += self.region_penalty_grad(x[1:])
         return g.ravel()
 
-    def _merit(self, theta, x, u) -> float:
-        """True cost of a rollout plus a penalty on leaving the region."""
+    def region_excess(self, x: np.ndarray) -> np.ndarray:
+        """Signed distance outside the region per position (0 inside), (N, 3)."""
         r = x[:, IDX_R]
-        viol = np.maximum(r - self.scenario.region_hi_m, 0) + np.maximum(self.scenario.region_lo_m - r, 0)
-        return self.cost(theta, x, u) + self.settings.region_penalty * float(viol.sum())
+        return np.maximum(r - self.scenario.region_hi_m, 0) - np.maximum(self.scenario.region_lo_m - r, 0)
+
+    def region_penalty_grad(self, x: np.ndarray) -> np.ndarray:
+        """d P / d x of the region penalty for states (N, 13) (zero outside the r rows)."""
+        g = np.zeros_like(x)
+        g[:, IDX_R] = 2.0 * self.settings.region_weight * self.region_excess(x)
+        return g
+
+    def _merit(self, theta, x, u) -> float:
+        """The planner's objective: J (eq. 8) plus the region penalty P on x_1..x_{T+1}."""
+        excess = self.region_excess(x[1:])
+        return self.cost(theta, x, u) + self.settings.region_weight * float((excess * excess).sum())
 
     def _feedback_gains(self, theta, a_mats, b_mats) -> np.ndarray:
         """LQR gains K_t of the QP's model (Riccati recursion, inequality constraints ignored).
@@ -259,10 +280,7 @@ class Planner:
             u = self.initial_guess()
         x = rollout(self.x0, u, vp)
         merit = self._merit(theta, x, u)
-        p_vals = self._p_values(theta)
         p_upper = self._p_csc.copy()
-        p_upper.data = p_vals[self._p_perm]
-        p_full = p_upper + sp.triu(p_upper, 1).T
         status, osqp_status, kkt = "max_iterations", "not_run", math.inf
         converged = False
         y_prev = None
@@ -273,6 +291,8 @@ class Planner:
             if gains is None or iterations % s.gain_refresh == 0:
                 gains = self._feedback_gains(theta, a_mats, b_mats)
             ax = self._a_values(a_mats, b_mats)
+            p_upper.data = self._p_values(theta, x)[self._p_perm]
+            p_full = p_upper + sp.triu(p_upper, 1).T
             zbar = self._stack(x, u)
             grad = self._cost_grad(theta, x, u)
             q = grad - p_full @ zbar

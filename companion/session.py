@@ -45,7 +45,7 @@ class TeachingSession:
     """Planner + learner for one scenario and cost family."""
 
     def __init__(self, scenario: Scenario, cost: str = "4d", *, combine_cuts: bool = False,
-                 cut_through_theta: bool = True):
+                 cut_through_theta: bool = False):
         self.scenario = scenario
         self.family = cost_family(cost)
         self.planner = Planner(scenario, self.family)
@@ -72,7 +72,7 @@ class TeachingSession:
         if not corrections:
             return [], []
         g_mat, g_vec = control_gradient_affine(plan.x, plan.u, self.family, self.planner.terminal,
-                                               self.planner.vehicle)
+                                               self.planner.vehicle, self.planner.region_penalty_grad(plan.x))
         pairs = [(c.step, c.key.direction) for c in corrections]
         groups = [pairs] if self.combine_cuts else [[p] for p in pairs]
         cuts, skipped = [], []
