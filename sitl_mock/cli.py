@@ -22,7 +22,8 @@ from .physics import NoiseParams, WindParams
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # exit 2 with a clear message, as argparse does, on stderr
+    def error(self, message: str):
+        """Exit 2 with a clear message on stderr (argparse's convention, with our prefix)."""
         self.print_usage(sys.stderr)
         print(f"lfc sitl: error: {message}", file=sys.stderr)
         raise SystemExit(2)
