@@ -73,8 +73,11 @@ class CostFamily:
 
     def check_theta(self, theta) -> np.ndarray:
         """theta as a finite float vector of this family's dimension, or ValueError."""
-        theta = np.asarray(theta, dtype=float).reshape(-1)
-        if theta.shape != (self.dim,) or not np.all(np.isfinite(theta)):
+        try:
+            theta = np.asarray(theta, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"theta for cost {self.name} must be {self.dim} finite numbers, got {theta!r}") from None
+        if theta.shape != (self.dim,) or not np.all(np.isfinite(theta)):  # a (2, 2) array is not 4 weights
             raise ValueError(f"theta for cost {self.name} must be {self.dim} finite numbers, got {theta!r}")
         return theta
 
