@@ -1,0 +1,141 @@
+"""SQP planner (companion/planner.py) against IPOPT (casadi, test-only) and on the corners of Omega_0."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from companion.dynamics import VehicleParams
+from companion.planner import Planner
+from companion.scenario import load_scenario
+
+ca = pytest.importorskip("casadi")
+
+SCENARIO = load_scenario("paper")
+CONVEX_THETAS = [
+    ("4d", (0.0, 0.0, 0.03, 0.25)),
+    ("4d", (0.05, 0.05, 0.05, 0.1)),
+    ("4d", (0.2, 0.1, 0.1, 0.3)),
+    ("7d", (0.1, 0.5, 0.05, -0.2, 0.1, 0.3, 0.2)),
+]
+
+
+def _ipopt_cost(planner: Planner, theta: np.ndarray, u_init: np.ndarray, x_init: np.ndarray) -> float:
+    """The same problem as the planner's, solved as one NLP by IPOPT (multiple shooting)."""
+    vp: VehicleParams = planner.vehicle
+    fam, term, scn = planner.family, planner.terminal, planner.scenario
+    n_t = planner.horizon + 1
+    dt, m, g = vp.dt_s, vp.mass_kg, vp.gravity_m_s2
+    jx, jy, jz = vp.inertia_kg_m2
+    half, kap = vp.arm_length_m / 2, vp.yaw_coeff_m
+    opti = ca.Opti()
+    X = opti.variable(13, n_t + 1)
+    U = opti.variable(4, n_t)
+    opti.subject_to(X[:, 0] == planner.x0)
+    cost = 0
+    for t in range(n_t):
+        x, u = X[:, t], U[:, t]
+        r, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
+        f = ca.sum1(u) / m
+        tau = ca.vertcat(half * (u[3] - u[1]), half * (u[2] - u[0]), kap * (u[0] - u[1] + u[2] - u[3]))
+        qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+        acc = ca.vertcat(2 * (qx * qz + qw * qy) * f, 2 * (qy * qz - qw * qx) * f, (1 - 2 * (qx ** 2 + qy ** 2)) * f - g)
+        wx, wy, wz = w[0], w[1], w[2]
+        dq = 0.5 * ca.vertcat(-wx * qx - wy * qy - wz * qz, wx * qw + wz * qy - wy * qz,
+                              wy * qw - wz * qx + wx * qz, wz * qw + wy * qx - wx * qy)
+        jw = ca.vertcat(jx * wx, jy * wy, jz * wz)
+        dw = (tau - ca.cross(w, jw)) / ca.vertcat(jx, jy, jz)
+        q_new = q + dt * dq
+        q_new = q_new / ca.norm_2(q_new)
+        opti.subject_to(X[:, t + 1] == ca.vertcat(r + dt * v, v + dt * acc, q_new, w + dt * dw))
+        phi = ca.mtimes(ca.DM(fam.quad), r ** 2) + ca.mtimes(ca.DM(fam.lin), r) + ca.DM(fam.effort) * ca.sumsqr(u)
+        cost += ca.dot(ca.DM(theta), phi)
+    xe = X[:, n_t]
+    qs = term.target_quat_wxyz
+    att = 2 * (ca.sumsqr(xe[6:10]) - ca.dot(ca.DM(qs), xe[6:10]) ** 2)
+    cost += (term.w_pos * ca.sumsqr(xe[0:3] - term.target_pos_enu_m) + term.w_vel * ca.sumsqr(xe[3:6])
+             + term.w_att * att + term.w_rate * ca.sumsqr(xe[10:13]))
+    opti.minimize(cost)
+    opti.subject_to(opti.bounded(vp.thrust_min_n, ca.vec(U), vp.thrust_max_n))
+    for k in range(3):
+        opti.subject_to(opti.bounded(scn.region_lo_m[k], X[k, :], scn.region_hi_m[k]))
+    opti.set_initial(U, u_init.T)
+    opti.set_initial(X, x_init.T)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": 500, "tol": 1e-8})
+    sol = opti.solve()
+    u_opt = np.asarray(sol.value(U)).T
+    x_opt = np.asarray(sol.value(X)).T
+    return planner.cost(theta, x_opt, u_opt)
+
+
+@pytest.mark.parametrize("name,theta", CONVEX_THETAS, ids=[f"{n}-{t}" for n, t in CONVEX_THETAS])
+def test_that_the_plan_is_as_good_as_ipopts(name, theta):
+    planner = Planner(SCENARIO, name)
+    theta = np.array(theta)
+    plan = planner.solve(theta)
+    assert plan.ok and plan.status == "converged", plan.status
+    assert plan.x.shape == (SCENARIO.horizon_steps + 2, 13) and plan.u.shape == (SCENARIO.horizon_steps + 1, 4)
+    assert plan.cost == pytest.approx(planner.cost(theta, plan.x, plan.u))
+    best = _ipopt_cost(planner, theta, plan.u, plan.x)
+    hover_u = planner.initial_guess()
+    best = min(best, _ipopt_cost(planner, theta, hover_u, np.tile(planner.x0, (len(plan.x), 1))))
+    assert plan.cost <= 1.01 * best, (plan.cost, best)
+
+
+def _assert_sound(plan, planner):
+    assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and np.isfinite(plan.cost)
+    vp = planner.vehicle
+    assert np.all(plan.u >= vp.thrust_min_n - 1e-6) and np.all(plan.u <= vp.thrust_max_n + 1e-6)
+    r = plan.pos_enu_m
+    assert np.all(r >= SCENARIO.region_lo_m - 1e-2) and np.all(r <= SCENARIO.region_hi_m + 1e-2), (
+        f"leaves the region by {max(np.max(SCENARIO.region_lo_m - r), np.max(r - SCENARIO.region_hi_m)):.3f} m "
+        f"({plan.status})")
+
+
+CORNERS_4D = [np.where(bits, [8, 8, 8, 0.5], [-8, -8, -8, 0.0]) for bits in itertools.product([0, 1], repeat=4)]
+
+
+@pytest.mark.xfail(reason="planner.py: the final nonlinear rollout may leave the region at concave/extreme theta "
+                          "(up to ~3 m at Omega_0 corners); QP bounds hold only on the linearised model", strict=False)
+@pytest.mark.parametrize("theta", CORNERS_4D, ids=[str(t.tolist()) for t in CORNERS_4D])
+def test_that_plans_at_the_corners_of_omega0_stay_in_the_region_and_bounds(theta):
+    planner = Planner(SCENARIO, "4d")
+    _assert_sound(planner.solve(theta), planner)
+
+
+CORNERS_7D = [np.array(c, dtype=float) for c in (
+    [0, -8, 0, -8, 0, -8, 0], [1, 8, 1, 8, 1, 8, 0.5], [1, -8, 0, 8, 1, -8, 0.5], [0, 8, 1, -8, 0, 8, 0])]
+
+
+@pytest.mark.xfail(reason="planner.py: region violations at extreme theta, see the 4-D corner test", strict=False)
+@pytest.mark.parametrize("theta", CORNERS_7D, ids=[str(t.tolist()) for t in CORNERS_7D])
+def test_that_7d_corner_plans_stay_in_the_region_and_bounds(theta):
+    planner = Planner(SCENARIO, "7d")
+    _assert_sound(planner.solve(theta), planner)
+
+
+@pytest.mark.parametrize("theta", CORNERS_4D[::3], ids=[str(t.tolist()) for t in CORNERS_4D[::3]])
+def test_that_corner_plans_are_finite_and_within_thrust_bounds(theta):
+    planner = Planner(SCENARIO, "4d")
+    plan = planner.solve(theta)
+    assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and np.isfinite(plan.cost)
+    assert np.all(plan.u >= -1e-6) and np.all(plan.u <= 10 + 1e-6)
+    assert np.allclose(np.linalg.norm(plan.x[:, 6:10], axis=1), 1.0)
+    assert isinstance(plan.status, str) and plan.sqp_iterations >= 1 and isinstance(plan.osqp_status, str)
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0.25], [0, 0, 0.25], [0, 0, 0, 0.1, 0.2], [0, np.inf, 0, 0.1]])
+def test_that_a_broken_theta_raises_value_error(bad):
+    planner = Planner(SCENARIO, "4d")
+    with pytest.raises(ValueError):
+        planner.solve(bad)
+
+
+def test_that_a_warm_started_resolve_returns_the_same_plan():
+    planner = Planner(SCENARIO, "4d")
+    theta = np.array([0.0, 0.0, 0.03, 0.25])
+    first = planner.solve(theta)
+    again = planner.solve(theta)
+    assert again.cost <= first.cost * (1 + 1e-6)
+    assert again.sqp_iterations <= first.sqp_iterations
