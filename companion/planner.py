@@ -368,4 +368,4 @@ class Planner:
             self._solver.warm_start(x=z_warm, y=y_warm)
         else:
             self._solver.warm_start(x=z_warm)
-        return self._solver.solve()
+        return self._solver.solve(raise_error=False)

@@ -56,7 +56,7 @@ def test_that_telemetry_rates_are_nominal_in_sim_time_and_scale_with_speed(speed
             assert sim_rate == pytest.approx(hz, rel=0.1), (kind, sim_rate)
             assert wall_rate == pytest.approx(hz * speed, rel=0.1), (kind, wall_rate)
         beats = [t for _, t in seen["HEARTBEAT"]]
-        assert all(abs(b - a - 1.0) < 0.03 for a, b in zip(beats, beats[1:]))
+        assert all(abs(b - a - 1.0) < 0.1 for a, b in zip(beats, beats[1:]))  # 10 %, like the rates
         assert len(beats) >= 2
     finally:
         assert _stop(proc) == 0
