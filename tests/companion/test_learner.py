@@ -1,0 +1,130 @@
+"""Cutting-plane learner (companion/learner.py) driven by a synthetic operator that answers with eq. 6."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.cost import cost_family
+from companion.hyperplane import Hyperplane, control_gradient_affine, correction_cut
+from companion.keys import Key
+from companion.learner import Learner
+from companion.planner import Planner
+from companion.scenario import load_scenario
+
+DIRECTIONS = np.array([k.direction for k in Key])
+
+
+def eq6_correction(planner: Planner, plan, theta_star: np.ndarray):
+    """The operator who knows theta*: the step t and key a maximising <-(G_t theta* + g_t), a>."""
+    g_mat, g_vec = control_gradient_affine(plan.x, plan.u, planner.family, planner.terminal, planner.vehicle)
+    score = (-(g_mat @ theta_star) - g_vec) @ DIRECTIONS.T  # (T+1, 6)
+    t, k = np.unravel_index(int(np.argmax(score)), score.shape)
+    assert score[t, k] > 0
+    return g_mat, g_vec, int(t), DIRECTIONS[k]
+
+
+def _teach(theta_star, iterations: int, through: bool):
+    planner = Planner(load_scenario("paper"), "4d")
+    learner = Learner(planner.family)
+    thetas, cuts = [learner.theta], []
+    for _ in range(iterations):
+        plan = planner.solve(learner.theta)
+        g_mat, g_vec, t, a = eq6_correction(planner, plan, theta_star)
+        cut = correction_cut(g_mat, g_vec, [(t, a)], through=plan.theta if through else None)
+        outcome = learner.add_cut(cut)
+        assert outcome.accepted, outcome.reason
+        cuts.append(cut)
+        thetas.append(learner.theta)
+    return learner, np.array(thetas), cuts
+
+
+THETA_STAR = np.array([1.0, 0.5, 2.0, 0.1])
+
+
+@pytest.fixture(scope="module")
+def taught():
+    return _teach(THETA_STAR, 10, through=False)
+
+
+def test_that_theta_star_stays_inside_every_applied_cut(taught):
+    learner, _, cuts = taught
+    assert all(c.contains(THETA_STAR) for c in cuts)
+    h, b = learner.polytope()
+    assert np.all(h @ THETA_STAR <= b + 1e-12)
+
+
+def test_that_theta_approaches_theta_star_on_the_informed_coordinates(taught):
+    learner, thetas, _ = taught
+    fam = learner.family
+    err = np.abs(thetas - THETA_STAR) / (fam.omega0_hi - fam.omega0_lo)
+    for axis in (0, 2):  # rx^2 and rz^2: the task (start -> target in x and z) informs them
+        assert err[-1, axis] < 0.5 * err[0, axis], err[:, axis]
+    assert np.all(np.diff([learner._ellipsoids[k].log_volume for k in range(len(learner._ellipsoids))]) < 0)
+
+
+@pytest.mark.xfail(reason="session convention (cut_through_theta=True): plans with active thrust/region bounds are "
+                          "not stationary (G_t theta_k + g_t != 0), so the cut through theta_k can exclude theta*",
+                   strict=False)
+def test_that_cuts_through_theta_k_keep_theta_star():
+    _, _, cuts = _teach(np.array([0.0, 0.0, 0.03, 0.25]), 6, through=True)
+    assert all(c.contains(np.array([0.0, 0.0, 0.03, 0.25])) for c in cuts)
+
+
+def _cut(normal, offset) -> Hyperplane:
+    normal = np.asarray(normal, dtype=float)
+    return Hyperplane(normal / np.linalg.norm(normal), offset / np.linalg.norm(normal))
+
+
+def test_that_a_cut_that_would_empty_omega_is_rejected_and_not_applied():
+    learner = Learner(cost_family("4d"))
+    assert learner.add_cut(_cut([1, 0, 0, 0], -2.0)).accepted  # theta_1 <= -2
+    before_theta, before_cuts = learner.theta, list(learner.cuts)
+    outcome = learner.add_cut(_cut([-1, 0, 0, 0], -3.0))  # theta_1 >= 3
+    assert not outcome.accepted and "empty" in outcome.reason
+    assert learner.cuts == before_cuts
+    np.testing.assert_array_equal(learner.theta, before_theta)
+
+
+def test_that_a_malformed_cut_is_rejected():
+    learner = Learner(cost_family("4d"))
+    assert not learner.add_cut(Hyperplane(np.array([1.0, 0, 0]), 0.0)).accepted
+    assert not learner.add_cut(Hyperplane(np.array([np.nan, 0, 0, 0]), 0.0)).accepted
+    assert learner.cuts == []
+
+
+def test_that_undo_restores_the_previous_theta_and_polytope():
+    learner = Learner(cost_family("4d"))
+    learner.add_cut(_cut([1, 0.2, 0, 0], 0.0))
+    theta1, poly1, vol1 = learner.theta, learner.polytope(), learner.volume
+    learner.add_cut(_cut([0, 1, -0.3, 0.1], -0.5))
+    assert not np.allclose(learner.theta, theta1)
+    undone = learner.undo()
+    assert undone is not None and len(learner.cuts) == 1
+    np.testing.assert_array_equal(learner.theta, theta1)
+    np.testing.assert_array_equal(learner.polytope()[0], poly1[0])
+    np.testing.assert_array_equal(learner.polytope()[1], poly1[1])
+    assert learner.volume == vol1
+    learner.undo()
+    assert learner.undo() is None
+    np.testing.assert_array_equal(learner.theta, learner.family.omega0_centre)
+
+
+def test_that_reset_returns_to_the_box_centre():
+    learner = Learner(cost_family("7d"))
+    learner.add_cut(_cut(np.arange(1, 8), 0.0))
+    learner.reset()
+    assert learner.cuts == []
+    np.testing.assert_array_equal(learner.theta, learner.family.omega0_centre)
+
+
+def test_that_restore_rebuilds_the_same_theta_from_the_cuts():
+    rng = np.random.default_rng(3)
+    learner = Learner(cost_family("4d"))
+    for _ in range(8):
+        n = rng.normal(size=4)
+        learner.add_cut(_cut(n, float(n @ learner.theta)))
+    theta, cuts = learner.theta, list(learner.cuts)
+    fresh = Learner(cost_family("4d"))
+    outcomes = fresh.restore(cuts)
+    assert all(o.accepted for o in outcomes)
+    np.testing.assert_allclose(fresh.theta, theta, atol=1e-12)
