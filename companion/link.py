@@ -1,0 +1,260 @@
+"""MAVLink 2 endpoints of the companion: to the vehicle and to the ground station (pymavlink).
+
+Connection strings (pymavlink syntax):
+  udpin:HOST:PORT   bind HOST:PORT and answer whoever sends (the vehicle side: PX4 sends
+                    to 14540, so the default is udpin:0.0.0.0:14540);
+  udpout:HOST:PORT  send to HOST:PORT from an ephemeral port and answer whoever sends
+                    (the ground-station side: udpout:127.0.0.1:14550, where a GCS listens).
+Each datagram is parsed on its own (`parse_buffer`, robust mode): bad bytes, CRCs,
+signatures, unknown ids and cut frames are counted, never raised. Optional MAVLink 2
+signing (`signing_key`): outgoing messages are signed, incoming ones must be signed with
+the same key, except those in `UNSIGNED_OK` (HEARTBEAT, RADIO_STATUS, as ArduPilot allows).
+
+Threads: one receiving thread per endpoint (the daemon's); `send` may be called from any
+thread (one lock around the encoder and the socket).
+"""
+from __future__ import annotations
+
+import collections
+import hashlib
+import os
+import select
+import socket
+import struct
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK_DIALECT", "common")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+PEER_TIMEOUT_S = 10.0  # a silent peer is no longer sent to after this long (wall)
+MAX_PEERS = 4
+MAX_DATAGRAM = 65535
+UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us ticks since 2015-01-01
+
+
+class LinkError(ValueError):
+    """A connection string that cannot be served, a socket that cannot be opened, a bad key file."""
+
+
+def parse_url(url: str) -> tuple[str, str, int]:
+    """'udpin:0.0.0.0:14540' -> ('udpin', '0.0.0.0', 14540); LinkError otherwise."""
+    parts = str(url).split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout", "udp"):
+        raise LinkError(f"unsupported MAVLink URL {url!r}: use udpin:HOST:PORT or udpout:HOST:PORT")
+    kind, host, port_text = parts
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkError(f"bad port in {url!r}") from None
+    if not 0 <= port <= 65535 or (kind == "udpout" and port == 0):
+        raise LinkError(f"port out of range in {url!r}")
+    return ("udpin" if kind == "udp" else kind), host or "0.0.0.0", port
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A 32-byte signing key from a file: 32 raw bytes, 64 hex digits, or any passphrase
+    (hashed with SHA-256, as MAVProxy's `signing setup` does). LinkError if unreadable or empty."""
+    try:
+        blob = Path(path).read_bytes()
+    except OSError as err:
+        raise LinkError(f"signing key {path}: cannot read it ({err.strerror or err})") from None
+    text = blob.strip()
+    if len(blob) == 32:
+        return blob
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            pass
+    if not text:
+        raise LinkError(f"signing key {path}: the file is empty")
+    return hashlib.sha256(text).digest()
+
+
+class TokenBucket:
+    """Rate limit: `allow(now_s)` is True for at most rate_hz on average, bursts up to `burst`."""
+
+    def __init__(self, rate_hz: float, burst: float) -> None:
+        self.rate_hz, self.burst = float(rate_hz), float(burst)
+        self._tokens, self._t = float(burst), None
+
+    def allow(self, now_s: float) -> bool:
+        if self._t is not None:
+            self._tokens = min(self.burst, self._tokens + (now_s - self._t) * self.rate_hz)
+        self._t = now_s
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
+class _Writer:
+    """File-like target of pymavlink's `MAVLink.send`: one datagram to every target."""
+
+    def __init__(self, endpoint: "Endpoint") -> None:
+        self.endpoint = endpoint
+
+    def write(self, buf: bytes) -> None:
+        self.endpoint.send_raw(buf)
+
+
+class Endpoint:
+    """One UDP MAVLink endpoint: parse datagrams, send (signed) messages, forward raw frames."""
+
+    def __init__(self, url: str, src_system: int, src_component: int, *, name: str = "link",
+                 signing_key: bytes | None = None, link_id: int = 0, accept_unsigned: bool = False) -> None:
+        kind, host, port = parse_url(url)
+        self.url, self.name = url, name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port) if kind == "udpin" else ("0.0.0.0", 0))
+            self.destination = (socket.gethostbyname(host), port) if kind == "udpout" else None
+        except OSError as err:
+            self.sock.close()
+            raise LinkError(f"cannot open {url!r}: {err}") from None
+        self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
+        self.peers: dict[tuple[str, int], float] = {}
+        self.counters: collections.Counter = collections.Counter()
+        self._lock = threading.Lock()
+        self._tx = mavlink.MAVLink(_Writer(self), srcSystem=src_system, srcComponent=src_component)
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
+        self.signing = signing_key is not None
+        self.accept_unsigned = accept_unsigned  # a station takes the vehicle's (unsigned) telemetry
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise LinkError("a MAVLink signing key has 32 bytes")
+            stamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+            for mav, sign in ((self._tx, True), (self._rx, False)):
+                mav.signing.secret_key = signing_key
+                mav.signing.sign_outgoing = sign
+                mav.signing.link_id = link_id
+                mav.signing.timestamp = stamp
+            self._rx.signing.allow_unsigned_callback = self._allow_unsigned
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def _allow_unsigned(self, _mav, msg_id: int) -> bool:
+        if msg_id in UNSIGNED_OK or self.accept_unsigned:
+            return True
+        self.counters["rx_unsigned_or_bad_signature"] += 1
+        return False
+
+    # --- output -----------------------------------------------------------------------
+    def targets(self) -> list[tuple[str, int]]:
+        """Where a datagram goes: the fixed destination (udpout) and the live peers."""
+        now = time.monotonic()
+        for addr in [a for a, seen in self.peers.items() if now - seen > PEER_TIMEOUT_S]:
+            del self.peers[addr]
+        out = [] if self.destination is None else [self.destination]
+        out.extend(a for a in self.peers if a != self.destination)
+        return out
+
+    def send_raw(self, data: bytes) -> None:
+        """One datagram to every target; socket errors are counted, never raised."""
+        for addr in self.targets():
+            try:
+                self.sock.sendto(data, addr)
+                self.counters["tx_datagrams"] += 1
+            except OSError:
+                self.counters["tx_errors"] += 1
+
+    def send(self, msg) -> None:
+        """Encode (MAVLink 2, signed when signing is on) and send one message."""
+        with self._lock:
+            self._tx.send(msg)
+
+    def forward(self, frame: bytes) -> None:
+        """Send a frame received elsewhere unchanged (the router's job)."""
+        with self._lock:
+            self.send_raw(frame)
+        self.counters["tx_forwarded"] += 1
+
+    # --- input ------------------------------------------------------------------------
+    def receive(self, timeout_s: float) -> list:
+        """Messages of every datagram waiting within timeout_s (each parsed on its own)."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        except (OSError, ValueError):
+            return []
+        if not ready:
+            return []
+        out = []
+        now = time.monotonic()
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+                del self.peers[min(self.peers, key=self.peers.get)]
+            self.peers[addr] = now
+            out.extend(self.parse(data))
+        return out
+
+    def parse(self, data: bytes) -> list:
+        """Good messages of one datagram; everything else counted by reason."""
+        mav, c = self._rx, self.counters
+        c["rx_datagrams"] += 1
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except (mavlink.MAVError, struct.error, ValueError, IndexError, TypeError, UnicodeDecodeError):
+            c["rx_undecodable"] += 1
+            msgs = []
+        if mav.buf_len() > 0:
+            c["rx_truncated"] += 1
+        mav.buf, mav.buf_index = bytearray(), 0
+        good = []
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink.MAVLINK_MSG_ID_BAD_DATA:
+                reason = str(getattr(msg, "reason", ""))
+                c["rx_bad_signature" if "signature" in reason else "rx_bad_crc" if "CRC" in reason
+                  else "rx_bad_data"] += 1
+            elif msg_id == mavlink.MAVLINK_MSG_ID_UNKNOWN:
+                c["rx_unknown_msg"] += 1
+            else:
+                c["rx_msgs"] += 1
+                good.append(msg)
+        return good
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def statustext(severity: int, text: str):
+    """STATUSTEXT (50 characters, ASCII)."""
+    raw = text.encode("ascii", "replace")[:50]
+    return mavlink.MAVLink_statustext_message(severity, raw)
+
+
+def named_value_float(t_boot_ms: int, name: str, value: float):
+    """NAMED_VALUE_FLOAT (name of at most 10 characters)."""
+    return mavlink.MAVLink_named_value_float_message(int(t_boot_ms) & 0xFFFFFFFF,
+                                                     name.encode("ascii")[:10], float(value))
+
+
+def companion_heartbeat(system_status: int = mavlink.MAV_STATE_ACTIVE):
+    """HEARTBEAT of an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, system_status, 3)
+
+
+def command_ack(command: int, result: int, progress: int, result_param2: int, target_system: int,
+                target_component: int):
+    """COMMAND_ACK with the protocol's extension fields."""
+    return mavlink.MAVLink_command_ack_message(command, result, progress & 0xFF, int(result_param2),
+                                               target_system & 0xFF, target_component & 0xFF)
