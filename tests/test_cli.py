@@ -52,3 +52,17 @@ def test_that_learn_help_exits_0():
 def test_that_lfc_help_lists_the_subcommands():
     res = _lfc("--help")
     assert res.returncode == 0 and "learn" in res.stdout and "bench" in res.stdout
+
+
+def test_that_bench_json_prints_one_object_last():
+    import json
+
+    res = _lfc("bench", "--only", "filter", "--json")
+    assert res.returncode == 0, res.stderr
+    result = json.loads(res.stdout.strip().splitlines()[-1])
+    assert set(result) == {"filter"} and result["filter"]["decision_us"]["median"] > 0
+
+
+def test_that_bench_rejects_an_unknown_part():
+    res = _lfc("bench", "--only", "core,warp")
+    assert res.returncode == 2 and "warp" in res.stderr
