@@ -707,7 +707,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         key = load_signing_key(args.signing_key) if args.signing_key else None
         store = Store(args.state)
-    except (FilterError, ScenarioError, LinkError, StoreError) as err:
+    except FilterError as err:
+        print(f"lfc companion: error: {err}\n(refusing to start; `--filter off` runs without the filter)",
+              file=sys.stderr)
+        return 2
+    except (ScenarioError, LinkError, StoreError) as err:
         print(f"lfc companion: error: {err}", file=sys.stderr)
         return 2
     meta = store.meta()

@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         station.close()
     summary = {"done": rc == 0, "flights_seen": flight_k, "presses_sent": station.sent, "acked": station.acked,
                "denied": station.denied, "unacknowledged": station.given_up + len(station.pending),
+               "acked_seqs": sorted(seq for seq, a in station.acks.items() if a.result == pr.ACCEPTED),
                "presses_per_flight": per_flight}
     print(json.dumps(summary) if args.json else
           f"lfc teacher: {station.sent} presses sent, {station.acked} acknowledged, {station.denied} denied, "

@@ -1,0 +1,58 @@
+"""The companion's MAVLink endpoints: garbage is counted, signing drops unsigned commands."""
+import os
+import time
+
+import pytest
+
+from companion.link import Endpoint, TokenBucket, load_signing_key, mavlink
+
+KEY = bytes(range(32))
+
+
+def _now_stamp() -> int:
+    return int((time.time() - 1420070400) * 100_000)
+
+
+def _command(src: mavlink.MAVLink):
+    return mavlink.MAVLink_command_long_message(1, 191, 31010, 0, 3, 1, 0.5, 0, 0, 0, 0).pack(src)
+
+
+def test_that_random_bytes_are_counted_never_raised():
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    rng = os.urandom
+    for _ in range(200):
+        ep.parse(rng(64))
+    good = ep.parse(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 255, 190)))
+    assert len(good) == 1
+    assert ep.counters["rx_datagrams"] == 201
+    ep.close()
+
+
+def test_that_with_signing_unsigned_commands_are_dropped_and_signed_ones_taken():
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191, signing_key=KEY)
+    unsigned = mavlink.MAVLink(None, 255, 190)
+    assert ep.parse(_command(unsigned)) == []
+    assert ep.parse(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(unsigned))  # heartbeats may be unsigned
+    signer = mavlink.MAVLink(None, 255, 190)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = KEY, True, _now_stamp()
+    assert len(ep.parse(_command(signer))) == 1
+    wrong = mavlink.MAVLink(None, 255, 191)  # its own stream: pymavlink advances a stream's clock before checking
+    wrong.signing.secret_key, wrong.signing.sign_outgoing, wrong.signing.timestamp = bytes(32), True, _now_stamp()
+    assert ep.parse(_command(wrong)) == []
+    assert len(ep.parse(_command(signer))) == 1  # and the good stream goes on
+    assert ep.counters["rx_bad_signature"] == 2
+    ep.close()
+
+
+def test_that_key_files_take_raw_hex_or_a_passphrase(tmp_path):
+    (tmp_path / "raw").write_bytes(KEY)
+    (tmp_path / "hex").write_text(KEY.hex())
+    (tmp_path / "pass").write_text("secret\n")
+    assert load_signing_key(tmp_path / "raw") == KEY == load_signing_key(tmp_path / "hex")
+    assert len(load_signing_key(tmp_path / "pass")) == 32
+
+
+def test_that_the_token_bucket_limits_the_rate():
+    tb = TokenBucket(10.0, 5.0)
+    taken = sum(tb.allow(t * 0.001) for t in range(1000))  # 1 s of a 1 kHz flood
+    assert 10 <= taken <= 20

@@ -1,0 +1,48 @@
+"""The journal: resends counted once, verdicts and cuts in one transaction, undo, reopen."""
+import sqlite3
+
+import numpy as np
+import pytest
+
+from companion.hyperplane import Hyperplane
+from companion.store import SCHEMA_VERSION, Store, StoreError
+
+
+@pytest.fixture
+def store(tmp_path):
+    s = Store(tmp_path / "s.db")
+    yield s
+    s.close()
+
+
+def test_that_a_resent_sequence_number_is_journaled_once(store):
+    assert store.add_press(7, 1, 3, 1.2, 12, 1000, 255, 190)
+    assert not store.add_press(7, 1, 3, 1.2, 12, 1000, 255, 190)
+    assert store.counts()["received"] == 1
+
+
+def test_that_a_decided_flight_rebuilds_the_same_cuts_after_reopening(tmp_path):
+    s = Store(tmp_path / "s.db")
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.add_press(1, 1, 3, 1.0, 10, None, 255, 190)
+    h = Hyperplane(np.array([0.6, 0.8, 0.0, 0.0]), 0.5, (10,))
+    s.decide_flight(1, [(1, "accepted", 0.9, None, None)], [(h, True, "applied")], [0, 0, 0, 0.25])
+    s.close()
+    s = Store(tmp_path / "s.db")
+    cuts = s.active_cuts()
+    assert len(cuts) == 1 and np.allclose(cuts[0].normal, h.normal) and cuts[0].steps == (10,)
+    assert s.flights()[0].outcome == "decided" and s.press(1).verdict == "accepted"
+    assert s.undo_cut() and not s.undo_cut() and s.active_cuts() == []
+    assert s.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    s.close()
+
+
+def test_that_another_schema_version_is_refused(tmp_path):
+    path = tmp_path / "old.db"
+    Store(path).close()
+    db = sqlite3.connect(str(path))
+    db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION + 1,))
+    db.commit()
+    db.close()
+    with pytest.raises(StoreError, match="schema version"):
+        Store(path)

@@ -1,0 +1,82 @@
+"""End to end over real UDP (three processes) and kill -9 of the companion mid-flight."""
+import json
+import os
+import re
+import signal
+import time
+
+import pytest
+
+from tests.system.conftest import log_tail, teacher_summary
+
+pytestmark = pytest.mark.system
+
+
+def test_that_a_live_session_journals_every_acknowledged_press_and_ends(system):
+    system.sitl()
+    comp = system.companion("--max-flights", "4")
+    teacher = system.teacher("--slip-rate", "0.2")
+    rc = comp.wait(timeout=150)
+    summary = teacher_summary(teacher, 30)
+    assert rc in (0, 1), log_tail(comp)
+    assert summary["done"], summary
+    db = system.db()
+    rows = dict(db.execute("SELECT seq, verdict FROM presses").fetchall())
+    assert summary["acked_seqs"], "the teacher pressed nothing"
+    assert set(summary["acked_seqs"]) <= set(rows), "an acknowledged press is missing from the journal"
+    assert all(rows[s] is not None for s in summary["acked_seqs"]), "an acknowledged press was never decided"
+    flights = db.execute("SELECT k, outcome FROM flights ORDER BY k").fetchall()
+    assert flights and all(o == "decided" for _, o in flights)
+    assert db.execute("SELECT COUNT(*) FROM events WHERE kind = 'done'").fetchone()[0] == 1
+
+
+@pytest.mark.xfail(reason="reaching success depends on the core issue's teacher/planner tuning (WIP)", strict=False)
+def test_that_the_paper_scenario_is_learnt_with_20_percent_slips_and_the_filter_on(system):
+    system.sitl()
+    comp = system.companion("--max-flights", "20", "--filter", "on")
+    teacher = system.teacher("--slip-rate", "0.2")
+    rc = comp.wait(timeout=200)
+    teacher_summary(teacher, 30)
+    assert rc == 0, log_tail(comp)
+
+
+def _wait_for(cond, timeout_s, what):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if cond():
+                return
+        except Exception:  # the journal may not exist yet
+            pass
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_that_kill_9_during_a_flight_resumes_the_same_theta_and_loses_no_acknowledged_press(system):
+    system.sitl()
+    comp = system.companion("--max-flights", "4")
+    teacher = system.teacher("--slip-rate", "0.2")
+    db = system.db()
+    # flight 2 is flying and has a journaled (hence acknowledged or about to be) press
+    _wait_for(lambda: db.execute("SELECT COUNT(*) FROM presses WHERE flight = 2").fetchone()[0] >= 1, 90,
+              "a press in flight 2")
+    os.kill(comp.pid, signal.SIGKILL)
+    comp.wait(5)
+    theta_before = json.loads(db.execute("SELECT theta FROM flights WHERE k = 2").fetchone()[0])
+    cuts_before = db.execute("SELECT COUNT(*) FROM cuts WHERE active = 1").fetchone()[0]
+    undecided = db.execute("SELECT COUNT(*) FROM presses WHERE flight = 2 AND verdict IS NULL").fetchone()[0]
+    assert undecided >= 1
+    comp2 = system.companion("--max-flights", "4")
+    rc = comp2.wait(timeout=150)
+    summary = teacher_summary(teacher, 30)
+    assert rc in (0, 1), log_tail(comp2)
+    text = db.execute("SELECT text FROM events WHERE kind = 'resume' ORDER BY id LIMIT 1").fetchone()[0]
+    m = re.match(r"theta=\[([^\]]*)\] cuts=(\d+) last_flight=2", text)
+    assert m, text
+    assert [float(v) for v in m.group(1).split(",")] == pytest.approx(theta_before, abs=1e-4)
+    assert int(m.group(2)) == cuts_before
+    rows = dict(db.execute("SELECT seq, verdict FROM presses").fetchall())
+    assert set(summary["acked_seqs"]) <= set(rows)
+    assert all(rows[s] is not None for s in summary["acked_seqs"])
+    assert db.execute("SELECT COUNT(*) FROM events WHERE kind = 'done'").fetchone()[0] == 1
+    assert db.execute("SELECT MAX(k) FROM flights").fetchone()[0] >= 3
