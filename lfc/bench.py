@@ -21,6 +21,8 @@ import os
 import statistics
 import sys
 
+from lfc.learn import _positive_int  # the same argument check as `lfc learn`
+
 PARTS = ("core", "filter", "sitl")
 # theta* of the synthetic operator, per family: the same cost written in each family's features
 THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.25)}
@@ -42,16 +44,6 @@ def _parts(text: str) -> tuple[str, ...]:
     if bad or not parts:
         raise argparse.ArgumentTypeError(f"unknown part(s) {bad or text!r}: expected a subset of {','.join(PARTS)}")
     return parts
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
-    return v
 
 
 def _stats(values: list[float]) -> dict:
