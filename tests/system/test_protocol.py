@@ -1,0 +1,89 @@
+"""The station link under resends, signing and bad input (sitl + companion processes, the test is the station)."""
+import math
+import os
+import time
+
+import pytest
+
+from companion import protocol as pr
+from companion.link import mavlink
+from lfc.station import Station
+from tests.system.conftest import log_tail
+
+pytestmark = pytest.mark.system
+
+
+def _until(station, cond, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        station.poll(0.02)
+        if cond():
+            return True
+    return False
+
+
+def _ack_for(station, seq, timeout_s=3.0):
+    assert _until(station, lambda: seq in station.acks, timeout_s), f"no ACK for #{seq}"
+    return station.acks[seq]
+
+
+def test_that_a_resend_is_acked_again_counted_once_and_bad_input_is_survived(system):
+    system.sitl()
+    comp = system.companion("--max-flights", "2")
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=100)
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING, 60), log_tail(comp)
+        seq = st.press(3, 1.0, st.view.flight)
+        assert _ack_for(st, seq).result == pr.ACCEPTED
+        st.acks.clear()
+        st.ep.send(mavlink.MAVLink_command_long_message(1, 191, pr.MAV_CMD_USER_1, 1, 3.0, float(seq), 1.0,
+                                                        0, 0, 0, 0))  # the resend
+        ack = _ack_for(st, seq)
+        assert ack.result == pr.ACCEPTED and ack.result_param2 == seq
+        # bad input: NaN and out-of-range params, wrong targets, unknown commands, random bytes, a flood
+        for p1, p2 in ((math.nan, 500.0), (9.0, 501.0), (3.0, math.nan), (3.0, -4.0)):
+            st.ep.send(mavlink.MAVLink_command_long_message(1, 191, pr.MAV_CMD_USER_1, 0, p1, p2, 0, 0, 0, 0, 0))
+        st.ep.send(mavlink.MAVLink_command_long_message(1, 191, 31014, 0, 0, 0, 0, 0, 0, 0, 0))
+        st.ep.send(mavlink.MAVLink_command_long_message(7, 191, pr.MAV_CMD_USER_1, 0, 3, 600, 0, 0, 0, 0, 0))
+        assert _until(st, lambda: sum(a.result == pr.DENIED for a in st.acks.values()) >= 1, 3)
+        t_end = time.monotonic() + 3.0
+        n = 0
+        while time.monotonic() < t_end:  # ~1,000 messages/s
+            st.ep.send_raw(os.urandom(40))
+            st.ep.send(mavlink.MAVLink_command_long_message(1, 191, pr.MAV_CMD_USER_1, 0, 3, 700 + n % 5000,
+                                                            math.nan, 0, 0, 0, 0))
+            n += 2
+            st.poll(0.0)
+            time.sleep(0.002)
+        assert comp.poll() is None, "the companion died under bad input"
+        before = st.positions[-1].time_boot_ms if st.positions else 0
+        assert _until(st, lambda: st.positions and st.positions[-1].time_boot_ms > before + 500, 5)
+        st.positions.clear()
+        assert comp.wait(timeout=120) in (0, 1), log_tail(comp)
+    finally:
+        st.close()
+    db = system.db()
+    assert db.execute("SELECT COUNT(*) FROM presses WHERE seq = ?", (seq,)).fetchone()[0] == 1
+    assert db.execute("SELECT COUNT(*) FROM presses WHERE seq IN (500, 501)").fetchone()[0] == 0
+
+
+def test_that_with_signing_unsigned_presses_are_dropped_and_signed_ones_accepted(system, tmp_path):
+    key = bytes(range(32))
+    key_file = tmp_path / "key"
+    key_file.write_bytes(key)
+    system.sitl(speed="2")
+    comp = system.companion("--max-flights", "1", "--signing-key", str(key_file))
+    st = Station(f"udpin:127.0.0.1:{system.gport}", signing_key=key, seq_base=20)
+    unsigned = mavlink.MAVLink(None, 255, 190)
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING, 60), log_tail(comp)
+        st.ep.send_raw(mavlink.MAVLink_command_long_message(1, 191, pr.MAV_CMD_USER_1, 0, 3.0, 10.0, 1.0, 0,
+                                                            0, 0, 0).pack(unsigned))
+        seq = st.press(3, 1.0, st.view.flight)
+        assert _ack_for(st, seq).result == pr.ACCEPTED
+        assert 10 not in st.acks, "an unsigned press was acknowledged"
+        comp.wait(timeout=120)
+    finally:
+        st.close()
+    db = system.db()
+    assert db.execute("SELECT seq FROM presses").fetchall() == [(20,)]
