@@ -660,7 +660,20 @@ class Daemon:
         return bool(vs and vs.armed and vs.custom_mode == OFFBOARD_CUSTOM_MODE and self.streamer.reference is not None
                     and self.vehicle_alive())
 
+    def stream_stats(self) -> dict:
+        """Setpoint intervals (ms, wall and vehicle clock): median and p99 of the whole run."""
+        wall = np.diff(np.array(self.streamer.send_wall_s)) * 1e3
+        veh = np.diff(np.array(self.streamer.send_vehicle_ms, dtype=float))
+        out = {"setpoints": self.streamer.sent}
+        for name, d in (("wall", wall), ("vehicle", veh)):
+            d = d[(d > 0) & (d < 1000)]
+            if d.size:
+                out[f"{name}_ms"] = {"median": round(float(np.median(d)), 2), "p99": round(float(np.quantile(d, 0.99)), 2)}
+        return out
+
     def close(self) -> None:
+        log.info("stream %s, first heartbeat %.3f s, drops %s", self.stream_stats(),
+                 self.first_heartbeat_s or math.nan, self.drop_counters())
         self.stop.set()
         self.streamer.stop()
         time.sleep(0.15)
