@@ -8,11 +8,11 @@ LFC    := $(VENV)/bin/lfc
 
 $(VENV)/.run-stamp: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q -e .
+	$(PY) -m pip install -q -e '.[gcs]'
 	touch $@
 
 $(VENV)/.dev-stamp: $(VENV)/.run-stamp
-	$(PY) -m pip install -q -e '.[dev,train]'
+	$(PY) -m pip install -q -e '.[gcs,dev,train]'
 	touch $@
 
 venv-run: $(VENV)/.run-stamp
