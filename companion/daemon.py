@@ -84,6 +84,9 @@ class FlightWindow:
 
 @dataclass(frozen=True)
 class VehicleStatus:
+    """What the vehicle's HEARTBEAT and EXTENDED_SYS_STATE last said (replaced whole):
+    armed, PX4 custom_mode, MAV_LANDED_STATE, and the companion's monotonic time of the heartbeat."""
+
     armed: bool
     custom_mode: int
     landed_state: int
@@ -683,6 +686,7 @@ class Daemon:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of `lfc companion` (see the module docstring)."""
     p = argparse.ArgumentParser(prog="lfc companion", description=__doc__.split("\n\n")[0])
     p.add_argument("--vehicle", default="udpin:0.0.0.0:14540", metavar="URL", help="vehicle link (PX4 sends to 14540)")
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="URL", help="ground-station link")

@@ -63,13 +63,7 @@ def _public_defs(tree: ast.Module):
             yield node.name, node
 
 
-# known violations, reported to their owners; strict, so the mark must go when they are fixed
-KNOWN_UNDOCUMENTED = {"daemon.py": "companion/daemon.py: VehicleStatus and build_parser have no docstring"}
-DOC_PARAMS = [pytest.param(p, marks=pytest.mark.xfail(reason=KNOWN_UNDOCUMENTED[p.name], strict=True))
-              if p.name in KNOWN_UNDOCUMENTED else p for p in COMPANION]
-
-
-@pytest.mark.parametrize("path", DOC_PARAMS, ids=_ids(COMPANION))
+@pytest.mark.parametrize("path", COMPANION, ids=_ids(COMPANION))
 def test_that_every_public_function_and_class_has_a_docstring(path):
     tree = _tree(path)
     if path.name != "__init__.py":

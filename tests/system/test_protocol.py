@@ -27,6 +27,12 @@ def _ack_for(station, seq, timeout_s=3.0):
     return station.acks[seq]
 
 
+def _wait_exit(station, proc, timeout_s):
+    """Keep the station alive (heartbeats) while the companion ends its session: without them it holds."""
+    assert _until(station, lambda: proc.poll() is not None, timeout_s), "the companion did not end its session"
+    return proc.returncode
+
+
 def test_that_a_resend_is_acked_again_counted_once_and_bad_input_is_survived(system):
     system.sitl()
     comp = system.companion("--max-flights", "2")
@@ -59,7 +65,7 @@ def test_that_a_resend_is_acked_again_counted_once_and_bad_input_is_survived(sys
         before = st.positions[-1].time_boot_ms if st.positions else 0
         assert _until(st, lambda: st.positions and st.positions[-1].time_boot_ms > before + 500, 5)
         st.positions.clear()
-        assert comp.wait(timeout=120) in (0, 1), log_tail(comp)
+        assert _wait_exit(st, comp, 120) in (0, 1), log_tail(comp)
     finally:
         st.close()
     db = system.db()
@@ -82,7 +88,7 @@ def test_that_with_signing_unsigned_presses_are_dropped_and_signed_ones_accepted
         seq = st.press(3, 1.0, st.view.flight)
         assert _ack_for(st, seq).result == pr.ACCEPTED
         assert 10 not in st.acks, "an unsigned press was acknowledged"
-        comp.wait(timeout=120)
+        _wait_exit(st, comp, 120)
     finally:
         st.close()
     db = system.db()
