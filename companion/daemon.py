@@ -152,11 +152,15 @@ class Daemon:
         self.nvf("flight", self.flight_k)
         self.nvf("state", int(self.state))
 
-    def publish_theta(self) -> None:
+    def publish_theta_values(self) -> None:
+        """theta_k, the ellipsoid's volume and the cuts as NAMED_VALUE_FLOAT (also every 5 s, for late stations)."""
         for i, v in enumerate(self.session.theta):
             self.nvf(f"theta{i}", float(v))
         self.nvf("volume", float(self.session.learner.volume))
         self.nvf("cuts", len(self.session.learner.cuts))
+
+    def publish_theta(self) -> None:
+        self.publish_theta_values()
         th = ", ".join(f"{v:.2f}" for v in self.session.theta)
         self.say(SEV_INFO, f"theta{self.flight_k + 1} [{th}]")
 
@@ -170,6 +174,8 @@ class Daemon:
             if self.first_heartbeat_s is None:
                 self.first_heartbeat_s = time.monotonic() - self.t_start
             self.publish_state()
+            if n % 5 == 4:
+                self.publish_theta_values()
             n += 1
             drops = self.dropped_total()
             if n % 5 == 0 and drops != last_drops:

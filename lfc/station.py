@@ -38,6 +38,30 @@ class CompanionView:
     heard_wall: float = -math.inf
     vehicle_heard_wall: float = -math.inf
 
+    def update(self, name: str, value: float) -> bool:
+        """Take one NAMED_VALUE_FLOAT of the companion; True if it changed the view."""
+        if not math.isfinite(value):
+            return False
+        before = (self.state, self.flight, self.fl_t0_s, self.fl_dur_s, self.volume, self.cuts, dict(self.theta))
+        if name == "state":
+            self.state = int(value)
+        elif name == "flight":
+            self.flight = int(value)
+        elif name == "fl_t0":
+            self.fl_t0_s = float(value)
+        elif name == "fl_dur":
+            self.fl_dur_s = float(value)
+        elif name.startswith("theta"):
+            self.theta[name] = float(value)
+        elif name == "volume":
+            self.volume = float(value)
+        elif name == "cuts":
+            self.cuts = int(value)
+        else:
+            return False
+        after = (self.state, self.flight, self.fl_t0_s, self.fl_dur_s, self.volume, self.cuts, self.theta)
+        return repr(before) != repr(after)  # repr: NaN equals NaN
+
 
 class Station:
     """A ground station on the companion's station link."""
@@ -94,21 +118,7 @@ class Station:
         return msgs
 
     def _on_value(self, name: str, value: float) -> None:
-        v = self.view
-        if name == "state":
-            v.state = int(value)
-        elif name == "flight":
-            v.flight = int(value)
-        elif name == "fl_t0":
-            v.fl_t0_s = float(value)
-        elif name == "fl_dur":
-            v.fl_dur_s = float(value)
-        elif name.startswith("theta"):
-            v.theta[name] = float(value)
-        elif name == "volume":
-            v.volume = float(value)
-        elif name == "cuts":
-            v.cuts = int(value)
+        self.view.update(name, value)
 
     def _on_ack(self, msg) -> None:
         if msg.command == pr.MAV_CMD_USER_1:
