@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import mul, sub
 
 import numpy as np
 
@@ -131,43 +132,40 @@ def rollout_tracking(x0: np.ndarray, u_ref: np.ndarray, x_ref: np.ndarray | None
     jx, jy, jz = params.inertia_kg_m2
     half, k = params.arm_length_m / 2.0, params.yaw_coeff_m
     lo, hi = params.thrust_min_n, params.thrust_max_n
+    hdt = 0.5 * dt
+    # omega' = omega + dt J^-1 (tau - omega x J omega), with omega x J omega written per axis
+    cx, cy, cz = dt * (jy - jz) / jx, dt * (jz - jx) / jy, dt * (jx - jy) / jz
+    bx, by, bz = dt * half / jx, dt * half / jy, dt * k / jz
     rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = (float(c) for c in x0)
-    state = [rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
-    out = [state]
-    u_ref = np.asarray(u_ref, dtype=float)
-    if gains is not None:
-        k_list, xr_list = gains.tolist(), np.asarray(x_ref, dtype=float).tolist()
-    u_out = []
-    for t, (t1, t2, t3, t4) in enumerate(u_ref.tolist()):
-        if gains is not None:
-            err = [a - b for a, b in zip(state, xr_list[t])]
-            kt = k_list[t]
-            t1 = min(hi, max(lo, t1 + sum(a * b for a, b in zip(kt[0], err))))
-            t2 = min(hi, max(lo, t2 + sum(a * b for a, b in zip(kt[1], err))))
-            t3 = min(hi, max(lo, t3 + sum(a * b for a, b in zip(kt[2], err))))
-            t4 = min(hi, max(lo, t4 + sum(a * b for a, b in zip(kt[3], err))))
+    out = [[rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]]
+    u_list = np.asarray(u_ref, dtype=float).tolist()
+    feedback = gains is not None
+    if feedback:
+        k_list = np.asarray(gains, dtype=float).tolist()
+        xr_list = np.asarray(x_ref, dtype=float).tolist()
+        u_out = []
+    for t, (t1, t2, t3, t4) in enumerate(u_list):
+        if feedback:
+            err = list(map(sub, out[-1], xr_list[t]))
+            k1, k2, k3, k4 = k_list[t]
+            t1 = min(hi, max(lo, t1 + sum(map(mul, k1, err))))
+            t2 = min(hi, max(lo, t2 + sum(map(mul, k2, err))))
+            t3 = min(hi, max(lo, t3 + sum(map(mul, k3, err))))
+            t4 = min(hi, max(lo, t4 + sum(map(mul, k4, err))))
             u_out.append((t1, t2, t3, t4))
-        f = (t1 + t2 + t3 + t4) / m
-        tx, ty, tz = half * (t4 - t2), half * (t3 - t1), k * (t1 - t2 + t3 - t4)
-        ax = 2 * (qx * qz + qw * qy) * f
-        ay = 2 * (qy * qz - qw * qx) * f
-        az = (1 - 2 * (qx * qx + qy * qy)) * f - g
-        dqw = 0.5 * (-wx * qx - wy * qy - wz * qz)
-        dqx = 0.5 * (wx * qw + wz * qy - wy * qz)
-        dqy = 0.5 * (wy * qw - wz * qx + wx * qz)
-        dqz = 0.5 * (wz * qw + wy * qx - wx * qy)
-        dwx = (tx - (wy * jz * wz - wz * jy * wy)) / jx
-        dwy = (ty - (wz * jx * wx - wx * jz * wz)) / jy
-        dwz = (tz - (wx * jy * wy - wy * jx * wx)) / jz
+        f = dt * (t1 + t2 + t3 + t4) / m
         rx, ry, rz = rx + dt * vx, ry + dt * vy, rz + dt * vz
-        vx, vy, vz = vx + dt * ax, vy + dt * ay, vz + dt * az
-        qw, qx, qy, qz = qw + dt * dqw, qx + dt * dqx, qy + dt * dqy, qz + dt * dqz
-        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-        wx, wy, wz = wx + dt * dwx, wy + dt * dwy, wz + dt * dwz
-        state = [rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
-        out.append(state)
-    return np.array(out), (np.array(u_out) if gains is not None else u_ref)
+        vx += 2.0 * (qx * qz + qw * qy) * f
+        vy += 2.0 * (qy * qz - qw * qx) * f
+        vz += (1.0 - 2.0 * (qx * qx + qy * qy)) * f - dt * g
+        qw, qx, qy, qz = (qw - hdt * (wx * qx + wy * qy + wz * qz), qx + hdt * (wx * qw + wz * qy - wy * qz),
+                          qy + hdt * (wy * qw - wz * qx + wx * qz), qz + hdt * (wz * qw + wy * qx - wx * qy))
+        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+        wx, wy, wz = (wx + bx * (t4 - t2) + cx * wy * wz, wy + by * (t3 - t1) + cy * wz * wx,
+                      wz + bz * (t1 - t2 + t3 - t4) + cz * wx * wy)
+        out.append([rx, ry, rz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz])
+    return np.array(out), (np.array(u_out) if feedback else np.asarray(u_ref, dtype=float))
 
 
 def _omega_matrix(om: np.ndarray) -> np.ndarray:
@@ -182,67 +180,63 @@ def _omega_matrix(om: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def _xi_matrix(q: np.ndarray) -> np.ndarray:
-    """d(Omega(omega) q)/d omega, (..., 4, 3)."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([-x, -y, -z], -1),
-        np.stack([w, -z, y], -1),
-        np.stack([z, w, -x], -1),
-        np.stack([-y, x, w], -1),
-    ], -2)
+def jacobians(x: np.ndarray, u: np.ndarray, params: VehicleParams,
+              out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A_t = d step / d x and B_t = d step / d u for every (x_t, u_t); (N, 13, 13), (N, 13, 4).
 
-
-def jacobians(x: np.ndarray, u: np.ndarray, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-    """A_t = d step / d x and B_t = d step / d u for every (x_t, u_t); (N, 13, 13), (N, 13, 4)."""
+    `out`, optional: arrays of those shapes to fill in place (entries outside
+    A_PATTERN / B_PATTERN must be zero, as a fresh np.zeros is); the planner reuses one
+    pair per problem shape. Every entry is written column-wise on (N,) vectors: no
+    per-stage Python loop and no temporary (N, 4, 4) stacks.
+    """
     x = np.atleast_2d(np.asarray(x, dtype=float))
     u = np.atleast_2d(np.asarray(u, dtype=float))
     n = x.shape[0]
     dt, m = params.dt_s, params.mass_kg
-    inertia = np.asarray(params.inertia_kg_m2)
-    q, om = x[:, IDX_Q], x[:, IDX_W]
-    w, qx, qy, qz = q.T
-    f = u.sum(axis=1)
-    eye4 = np.eye(4)
-
-    a = np.zeros((n, NX, NX))
-    a[:, range(NX), range(NX)] = 1.0
+    jx, jy, jz = params.inertia_kg_m2
+    a, b = (np.zeros((n, NX, NX)), np.zeros((n, NX, NU))) if out is None else out
+    qw, qx, qy, qz = x[:, 6], x[:, 7], x[:, 8], x[:, 9]
+    wx, wy, wz = x[:, 10], x[:, 11], x[:, 12]
+    diag = np.arange(6)
+    a[:, diag, diag] = 1.0
     a[:, 0, 3] = a[:, 1, 4] = a[:, 2, 5] = dt
-    # d acc / d q: derivative of R(q) e3 * f / m
-    dcol = np.stack([
-        np.stack([2 * qy, 2 * qz, 2 * w, 2 * qx], -1),
-        np.stack([-2 * qx, -2 * w, 2 * qz, 2 * qy], -1),
-        np.stack([np.zeros(n), -4 * qx, -4 * qy, np.zeros(n)], -1),
-    ], -2)
-    a[:, IDX_V, IDX_Q] = dt * dcol * (f / m)[:, None, None]
-    # quaternion with renormalisation: q+ = q~ / |q~|, q~ = q + dt/2 Omega(om) q
-    q_tilde = q + 0.5 * dt * np.einsum("nij,nj->ni", _omega_matrix(om), q)
-    norm = np.linalg.norm(q_tilde, axis=1)
-    q_next = q_tilde / norm[:, None]
-    proj = (eye4 - np.einsum("ni,nj->nij", q_next, q_next)) / norm[:, None, None]
-    a[:, IDX_Q, IDX_Q] = proj @ (eye4 + 0.5 * dt * _omega_matrix(om))
-    a[:, IDX_Q, IDX_W] = proj @ (0.5 * dt * _xi_matrix(q))
-    # d omega' / d omega = -J^-1 ([om]x J - [J om]x)
-    jw = inertia * om
-    d_gyro = _skew(om) * inertia[None, None, :] - _skew(jw)
-    a[:, IDX_W, IDX_W] += -dt * d_gyro / inertia[None, :, None]
-
-    b = np.zeros((n, NX, NU))
-    thrust_dir = rotation_matrix(q)[:, :, 2]
-    b[:, IDX_V, :] = dt * thrust_dir[:, :, None] / m
-    b[:, IDX_W, :] = dt * (mixer(params)[1:] / inertia[:, None])[None]
+    # d acc / d q: derivative of R(q) e3 * f / m (times dt)
+    c = (2.0 * dt / m) * u.sum(axis=1)
+    av = a[:, IDX_V, IDX_Q]
+    av[:, 0, 0], av[:, 0, 1], av[:, 0, 2], av[:, 0, 3] = c * qy, c * qz, c * qw, c * qx
+    av[:, 1, 0], av[:, 1, 1], av[:, 1, 2], av[:, 1, 3] = -c * qx, -c * qw, c * qz, c * qy
+    av[:, 2, 1], av[:, 2, 2] = -2.0 * c * qx, -2.0 * c * qy
+    # quaternion with renormalisation: q+ = q~ / |q~|, q~ = M [q; 0] with
+    # M = [I + dt/2 Omega(om) | dt/2 Xi(q)] = d q~ / d (q, om), so d q+ / d (q, om) = (I - q+ q+^T) M / |q~|
+    h = 0.5 * dt
+    mm = np.empty((n, 4, 7))
+    hx, hy, hz = h * wx, h * wy, h * wz
+    mm[:, 0, 0], mm[:, 0, 1], mm[:, 0, 2], mm[:, 0, 3] = 1.0, -hx, -hy, -hz
+    mm[:, 1, 0], mm[:, 1, 1], mm[:, 1, 2], mm[:, 1, 3] = hx, 1.0, hz, -hy
+    mm[:, 2, 0], mm[:, 2, 1], mm[:, 2, 2], mm[:, 2, 3] = hy, -hz, 1.0, hx
+    mm[:, 3, 0], mm[:, 3, 1], mm[:, 3, 2], mm[:, 3, 3] = hz, hy, -hx, 1.0
+    mm[:, 0, 4], mm[:, 0, 5], mm[:, 0, 6] = -h * qx, -h * qy, -h * qz
+    mm[:, 1, 4], mm[:, 1, 5], mm[:, 1, 6] = h * qw, -h * qz, h * qy
+    mm[:, 2, 4], mm[:, 2, 5], mm[:, 2, 6] = h * qz, h * qw, -h * qx
+    mm[:, 3, 4], mm[:, 3, 5], mm[:, 3, 6] = -h * qy, h * qx, h * qw
+    q_tilde = mm[:, :, :4] @ x[:, IDX_Q, None]  # (n, 4, 1)
+    norm = np.sqrt(np.einsum("nij,nij->n", q_tilde, q_tilde))[:, None, None]
+    q_next = q_tilde / norm
+    a[:, IDX_Q, 6:13] = (mm - q_next * (q_next.transpose(0, 2, 1) @ mm)) / norm
+    # d omega' / d omega = I - dt J^-1 d(omega x J omega)/d omega, per axis
+    aw = a[:, IDX_W, IDX_W]
+    aw[:, 0, 0] = aw[:, 1, 1] = aw[:, 2, 2] = 1.0
+    cx, cy, cz = dt * (jy - jz) / jx, dt * (jz - jx) / jy, dt * (jx - jy) / jz
+    aw[:, 0, 1], aw[:, 0, 2] = cx * wz, cx * wy
+    aw[:, 1, 0], aw[:, 1, 2] = cy * wz, cy * wx
+    aw[:, 2, 0], aw[:, 2, 1] = cz * wy, cz * wx
+    # B: thrust along the body z axis R(q) e3, torques through the mixer
+    cb = dt / m
+    b[:, 3, :] = (2.0 * cb * (qx * qz + qw * qy))[:, None]
+    b[:, 4, :] = (2.0 * cb * (qy * qz - qw * qx))[:, None]
+    b[:, 5, :] = (cb * (1.0 - 2.0 * (qx * qx + qy * qy)))[:, None]
+    b[:, IDX_W, :] = dt * mixer(params)[1:] / np.asarray(params.inertia_kg_m2)[:, None]
     return a, b
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[v]x for (..., 3) vectors; (..., 3, 3)."""
-    x, y, z = np.moveaxis(v, -1, 0)
-    zero = np.zeros_like(x)
-    return np.stack([
-        np.stack([zero, -z, y], -1),
-        np.stack([z, zero, -x], -1),
-        np.stack([-y, x, zero], -1),
-    ], -2)
 
 
 # Structural sparsity of A_t and B_t (entries that can be non-zero for some x, u).

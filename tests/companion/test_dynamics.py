@@ -47,6 +47,19 @@ def test_that_jacobians_match_central_finite_differences(params):
         np.testing.assert_allclose(b[k], b_fd, atol=1e-6, rtol=1e-5)
 
 
+def test_that_jacobians_fill_reused_arrays_like_fresh_ones():
+    params = VehicleParams(inertia_kg_m2=(0.5, 0.7, 1.3))
+    rng = np.random.default_rng(3)
+    out = (np.zeros((6, NX, NX)), np.zeros((6, NX, NU)))
+    for _ in range(2):  # the second call overwrites the first call's values
+        x, u = _random_states(rng, 6)
+        a, b = jacobians(x, u, params, out=out)
+        assert a is out[0] and b is out[1]
+        a_new, b_new = jacobians(x, u, params)
+        np.testing.assert_array_equal(a, a_new)
+        np.testing.assert_array_equal(b, b_new)
+
+
 def test_that_rollout_equals_repeated_step():
     params = VehicleParams(inertia_kg_m2=(0.5, 0.7, 1.3))
     rng = np.random.default_rng(1)
