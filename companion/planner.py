@@ -1,17 +1,21 @@
 """Trajectory planner: min_u J(u, theta) (paper eq. 8-9) by SQP over the linearised model.
 
 Each SQP iteration linearises the Euler model (eq. 5) along the current trajectory
-(analytic A_t, B_t from `dynamics.jacobians`), solves one sparse QP in the stacked
-variables z = [u_0, x_1, u_1, x_2, ..., u_T, x_{T+1}] with OSQP,
+(analytic A_t, B_t from `dynamics.jacobians`) and solves one sparse QP with OSQP in the
+step dz = [du_0, dx_1, du_1, dx_2, ..., du_T, dx_{T+1}] from the current iterate zbar,
 
-    min  1/2 (z - zbar)^T P (z - zbar) + grad J(zbar)^T (z - zbar)
-    s.t. x_{t+1} = A_t x_t + B_t u_t + c_t        (linearised dynamics, x_0 fixed)
-         thrust bounds, |u_t - ubar_t| <= trust    (box on u)
+    min  1/2 dz^T P dz + grad J(zbar)^T dz
+    s.t. dx_{t+1} = A_t dx_t + B_t du_t              (linearised dynamics, dx_0 = 0)
+         thrust bounds, |du_t| <= trust              (box on du)
          region box widened by region_hard_slack_m (a safety net, never active at a solution)
 
-and takes the step on the controls with a backtracking line search on the true cost
-of the nonlinear rollout (single shooting: every plan it returns is exactly the
-model's trajectory). The scenario region enters as an exterior quadratic penalty
+then takes the step on the controls with a backtracking line search on the true cost
+of the nonlinear rollout (single shooting: every iterate, and every plan it returns, is
+exactly the model's trajectory, so the dynamics rows are 0 = 0 - A dx - B du). Each
+trial is an open-loop rollout of u + alpha du; only if none decreases the merit is the
+search repeated with rollouts that track the QP's predicted states through LQR gains
+(computed then, and reused by later solves as long as they work).
+The scenario region enters as an exterior quadratic penalty
 P = w sum_t |distance outside the region|^2 (theta-independent): with hard state bounds
 their multipliers would be missing from the hyperplane's gradient (the cut of eq. 6 then
 no longer passes through theta_k when the plan touches the region, e.g. hovering at the
@@ -20,8 +24,10 @@ exactly the objective planned for. Plans stay within a few mm of the region.
 P is the exact Hessian of the cost (J is quadratic in x and u);
 negative curvature from theta_i < 0 (a concave stage cost) is replaced by its absolute
 value (a convex model of a non-convex problem, kept sound by the line search and the
-region bounds). The QP's sparsity pattern is built once per problem shape; every later
-solve only updates values in place and is warm-started.
+region bounds). The QP's sparsity pattern is built once per problem shape, with index
+maps that write the Jacobians and the Hessian's diagonal straight into OSQP's CSC data
+arrays; every later solve only updates values in place and is warm-started (dz = 0 and
+the last multipliers).
 
 Diagnostics: SQP iterations, the last OSQP status, and the KKT residual
 |grad J + A^T y|_inf of the nonlinear problem with the last QP's multipliers y.
@@ -43,6 +49,11 @@ from companion.dynamics import (A_PATTERN, B_PATTERN, IDX_R, NU, NX, VehiclePara
 from companion.scenario import Scenario
 
 
+# OSQP outcomes whose x is a usable step direction (the line search judges it on the true model)
+_USABLE_QP = frozenset(int(v) for v in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+                                          osqp.SolverStatus.OSQP_MAX_ITER_REACHED))
+
+
 class PlannerError(RuntimeError):
     """The planner could not produce any plan (not even a fallback)."""
 
@@ -61,7 +72,6 @@ class PlannerSettings:
     max_backtracks: int = 10
     region_weight: float = 1e4  # exterior penalty w * (distance outside the region)^2 per sample
     region_hard_slack_m: float = 1.0  # hard QP bounds this far outside the region (a safety net)
-    gain_refresh: int = 1000  # recompute the rollout's LQR gains every this many SQP iterations
     osqp_eps_abs: float = 1e-3  # each QP only gives a step direction; the line search judges it
     osqp_eps_rel: float = 1e-3
     osqp_max_iter: int = 200
@@ -108,9 +118,12 @@ class Planner:
         self.last: PlanResult | None = None
         self._build_structure()
         self._solver: osqp.OSQP | None = None
+        self._gains: np.ndarray | None = None  # LQR gains of the line-search rollout, reused across solves
 
     # ---------------------------------------------------------------- structure
     def _build_structure(self) -> None:
+        """Sparsity of the QP, once per problem shape, and the index maps that write the
+        Jacobians and Hessian values straight into the CSC data arrays OSQP holds."""
         n_t = self.horizon + 1  # controls u_0..u_T, states x_1..x_{T+1}
         stage = NU + NX
         self.n_var = n_t * stage
@@ -136,15 +149,25 @@ class Planner:
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         self.n_con = n_dyn + len(bound_cols)
         self._n_dyn = n_dyn
-        self._nnz_a, self._nnz_b = len(ai), len(bi)
+        self._n_u = n_t * NU
         order = sp.csc_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)),
                               shape=(self.n_con, self.n_var))
-        self._a_perm = order.data.astype(np.int64) - 1  # csc position -> source position
-        self._a_csc = order
-        self._a_rows, self._a_cols = rows, cols
-        self._a_const = np.concatenate([np.ones(n_t * NX), np.ones(len(bound_cols))])
-        self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
-        # P: diagonal everywhere plus the dense (upper) terminal block
+        src = order.data.astype(np.int64) - 1  # csc position -> source position
+        # A's values: -A_t, -B_t gathered from the flat Jacobian arrays, +1 elsewhere
+        n_a, n_b = len(t_a) * len(ai), n_t * len(bi)
+        a_flat = (t_a[:, None] * NX * NX + (ai * NX + aj)[None]).ravel()
+        b_flat = (t_b[:, None] * NX * NU + (bi * NU + bj)[None]).ravel()
+        self._ax_pos_a = np.flatnonzero(src < n_a)
+        self._ax_src_a = a_flat[src[self._ax_pos_a]]
+        self._ax_pos_b = np.flatnonzero((src >= n_a) & (src < n_a + n_b))
+        self._ax_src_b = b_flat[src[self._ax_pos_b] - n_a]
+        self._ax = np.ones(len(src))  # the CSC data of A (identity entries stay 1)
+        self._a_indptr, self._a_indices = order.indptr.copy(), order.indices.copy()
+        # A^T as CSR over the same arrays: its data *is* self._ax, so it follows every update
+        self._a_t = sp.csr_matrix((self._ax, self._a_indices, self._a_indptr), shape=(self.n_var, self.n_con))
+        if not np.shares_memory(self._a_t.data, self._ax):
+            raise PlannerError("scipy copied A's data: the KKT residual would use stale Jacobians")
+        # P: diagonal everywhere plus the dense (upper) terminal block on x_{T+1}
         term = self.terminal.hessian
         ti, tj = np.nonzero(np.triu(np.ones((NX, NX), dtype=bool)) & (term != 0))
         diag = np.arange(self.n_var)
@@ -154,18 +177,28 @@ class Planner:
         p_cols = np.concatenate([diag, last[tj[offdiag]]])
         order_p = sp.csc_matrix((np.arange(1, len(p_rows) + 1, dtype=float), (p_rows, p_cols)),
                                 shape=(self.n_var, self.n_var))
-        self._p_perm = order_p.data.astype(np.int64) - 1
-        self._p_csc = order_p
-        self._p_offdiag_vals = term[ti[offdiag], tj[offdiag]]
-        self._term_ij = (ti, tj)
-        # bounds
+        src_p = order_p.data.astype(np.int64) - 1
+        is_diag = src_p < self.n_var
+        self._px_diag_pos = np.empty(self.n_var, dtype=np.int64)
+        self._px_diag_pos[src_p[is_diag]] = np.flatnonzero(is_diag)
+        self._px = np.zeros(len(src_p))
+        self._px[~is_diag] = term[ti[offdiag], tj[offdiag]][src_p[~is_diag] - self.n_var]
+        self._p_indptr, self._p_indices = order_p.indptr.copy(), order_p.indices.copy()
+        self._term_offdiag = term - np.diag(np.diag(term))  # P's off-diagonal part (x_{T+1} block)
+        self._last = slice(int(last[0]), int(last[-1]) + 1)
+        self._r_idx = self.x_idx[:, IDX_R].ravel()  # positions of r_1..r_{T+1} in z
+        # bounds, filled in place every iteration
         s = self.settings
-        self._pos_lo = self.scenario.region_lo_m - s.region_hard_slack_m
-        self._pos_hi = self.scenario.region_hi_m + s.region_hard_slack_m
+        self._lo = np.zeros(self.n_con)  # dynamics rows: 0 = dx_{t+1} - A_t dx_t - B_t du_t
+        self._hi = np.zeros(self.n_con)
+        self._pos_lo = np.tile(self.scenario.region_lo_m - s.region_hard_slack_m, n_t)
+        self._pos_hi = np.tile(self.scenario.region_hi_m + s.region_hard_slack_m, n_t)
+        self._zero = np.zeros(self.n_var)
+        self._jac = (np.zeros((n_t, NX, NX)), np.zeros((n_t, NX, NU)))
 
-    def _p_values(self, theta: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
-        """Values of P in source order: model Hessian (convexified), see module docstring;
-        with x, the region penalty's curvature where x_1..x_{T+1} lie outside the region."""
+    def _base_diag(self, theta: np.ndarray) -> np.ndarray:
+        """Diagonal of P without the region penalty: the model Hessian (convexified), see
+        the module docstring; (T+1, 17) in the stacked order."""
         s = self.settings
         diag = np.full((self.horizon + 1, NU + NX), s.min_curvature)
         hu = max(abs(self.family.hessian_u(theta)), s.min_curvature)
@@ -174,17 +207,25 @@ class Planner:
         diag[:-1, NU:NU + 3] = hr  # stage cost on x_1..x_T
         term_diag = np.diag(self.terminal.hessian)
         diag[-1, NU:] = np.maximum(term_diag, s.min_curvature)  # x_{T+1}: terminal cost only
-        if x is not None:
-            diag[:, NU:NU + 3] += 2.0 * s.region_weight * (self.region_excess(x[1:]) != 0)
-        return np.concatenate([diag.ravel(), self._p_offdiag_vals])
+        return diag
 
-    def _a_values(self, a_mats: np.ndarray, b_mats: np.ndarray) -> np.ndarray:
-        vals = np.concatenate([
-            -a_mats[1:, self._ai, self._aj].ravel(),
-            -b_mats[:, self._bi, self._bj].ravel(),
-            self._a_const,
-        ])
-        return vals[self._a_perm]
+    def _p_diag(self, base: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """P's diagonal at states x: the base plus the region penalty's curvature 2 w where
+        x_1..x_{T+1} lie outside the region; (n_var,)."""
+        d = base.ravel().copy()
+        d[self._r_idx] += 2.0 * self.settings.region_weight * (self.region_excess(x[1:]) != 0).ravel()
+        return d
+
+    def _p_times(self, d: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """P z for P = diag(d) + the terminal block's off-diagonal part."""
+        out = d * z
+        out[self._last] += self._term_offdiag @ z[self._last]
+        return out
+
+    def _write_a(self, a_mats: np.ndarray, b_mats: np.ndarray) -> None:
+        """A's CSC data from the Jacobians (in place)."""
+        self._ax[self._ax_pos_a] = -a_mats.reshape(-1)[self._ax_src_a]
+        self._ax[self._ax_pos_b] = -b_mats.reshape(-1)[self._ax_src_b]
 
     # ---------------------------------------------------------------- cost
     def cost(self, theta: np.ndarray, x: np.ndarray, u: np.ndarray) -> float:
@@ -222,7 +263,7 @@ class Planner:
 
         They only stabilise the line-search rollout around the QP's predicted trajectory
         (u_t = u_ref_t + K_t (x_t - x_ref_t)); the plan's optimality comes from the QP."""
-        diag = self._p_values(theta)[: self.n_var].reshape(self.horizon + 1, NU + NX)
+        diag = self._base_diag(theta)
         s_mat = self.terminal.hessian + self.settings.min_curvature * np.eye(NX)
         gains = np.zeros((self.horizon + 1, NU, NX))
         for t in range(self.horizon, -1, -1):
@@ -237,12 +278,6 @@ class Planner:
                 s_mat = 0.5 * (s_mat + s_mat.T)
         return gains
 
-    def _stack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        z = np.empty((self.horizon + 1, NU + NX))
-        z[:, :NU] = u
-        z[:, NU:] = x[1:]
-        return z.ravel()
-
     # ---------------------------------------------------------------- solve
     def initial_guess(self) -> np.ndarray:
         """Hover thrust on every rotor: the model stays at the start (a trajectory, not NaN)."""
@@ -255,9 +290,12 @@ class Planner:
         (settings.cold_restart) and the plan with the lower cost is kept."""
         t_start = time.perf_counter()
         theta = self.family.check_theta(theta)
-        if u_init is None:
-            u_init = self.last.u if self.last is not None else self.initial_guess()
-        plan = self._sqp(theta, u_init)
+        warm = None
+        if u_init is None and self.last is not None:
+            warm = self.last.x, self.last.u
+        elif u_init is None:
+            u_init = self.initial_guess()
+        plan = self._sqp(theta, u_init, warm)
         if not plan.ok and self.settings.cold_restart:
             cold = self._sqp(theta, self.initial_guess())
             if cold.ok and (cold.cost < plan.cost or not math.isfinite(plan.cost)) or not np.isfinite(plan.cost):
@@ -270,102 +308,126 @@ class Planner:
         self.last = plan
         return plan
 
-    def _sqp(self, theta: np.ndarray, u_init: np.ndarray) -> PlanResult:
-        """The SQP iteration from one initial control sequence."""
+    def _sqp(self, theta: np.ndarray, u_init: np.ndarray | None,
+             warm: tuple[np.ndarray, np.ndarray] | None = None) -> PlanResult:
+        """The SQP iteration from one initial control sequence (or a warm (x, u) that is
+        already a model trajectory, e.g. the last plan)."""
         t_start = time.perf_counter()
         s = self.settings
         vp = self.vehicle
-        u = np.clip(np.asarray(u_init, dtype=float), vp.thrust_min_n, vp.thrust_max_n)
-        if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
-            u = self.initial_guess()
-        x = rollout(self.x0, u, vp)
+        if warm is not None:
+            x, u = warm
+        else:
+            u = np.clip(np.asarray(u_init, dtype=float), vp.thrust_min_n, vp.thrust_max_n)
+            if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
+                u = self.initial_guess()
+            x = rollout(self.x0, u, vp)
         merit = self._merit(theta, x, u)
-        p_upper = self._p_csc.copy()
+        base = self._base_diag(theta)
         status, osqp_status, kkt = "max_iterations", "not_run", math.inf
         converged = False
         y_prev = None
-        gains = None
+        gains, fresh_gains = self._gains, False
         iterations = 0
         for iterations in range(1, s.max_sqp_iterations + 1):
-            a_mats, b_mats = jacobians(x[:-1], u, vp)
-            if gains is None or iterations % s.gain_refresh == 0:
-                gains = self._feedback_gains(theta, a_mats, b_mats)
-            ax = self._a_values(a_mats, b_mats)
-            p_upper.data = self._p_values(theta, x)[self._p_perm]
-            p_full = p_upper + sp.triu(p_upper, 1).T
-            zbar = self._stack(x, u)
+            a_mats, b_mats = jacobians(x[:-1], u, vp, out=self._jac)
+            self._write_a(a_mats, b_mats)
+            d = self._p_diag(base, x)
+            self._px[self._px_diag_pos] = d
             grad = self._cost_grad(theta, x, u)
-            q = grad - p_full @ zbar
-            lo, hi = self._bounds(x, u, a_mats, b_mats)
-            res = self._qp(p_upper.data, ax, q, lo, hi, zbar, y_prev)
+            self._fill_bounds(x, u)
+            res = self._qp(grad, y_prev)
             osqp_status = res.info.status
-            if res.info.status_val not in (1, 2, -2) or not np.all(np.isfinite(res.x)):  # solved, inaccurate, max_iter (a direction the line search still checks)
+            if res.info.status_val not in _USABLE_QP or not np.all(np.isfinite(res.x)):
                 status = f"qp_failed: {osqp_status}"
                 break
             y_prev = res.y
-            a_now = self._a_csc.copy()
-            a_now.data = ax
-            kkt = float(np.max(np.abs(grad + a_now.T @ res.y)))
-            dz = res.x - zbar
+            kkt = float(np.max(np.abs(grad + self._a_t @ res.y)))
+            dz = res.x
             dzs = dz.reshape(self.horizon + 1, NU + NX)
             du, dx = dzs[:, :NU], dzs[:, NU:]
-            predicted = float(grad @ dz + 0.5 * dz @ (p_full @ dz))
+            predicted = float(grad @ dz + 0.5 * dz @ self._p_times(d, dz))
             if np.max(np.abs(du)) < s.step_tol_n or -predicted < s.cost_rtol * (1 + abs(merit)):
                 converged = True
                 status = "converged"
                 break
-            accepted = False
-            alpha = 1.0
-            x_ref = x.copy()
-            for _ in range(s.max_backtracks):
-                x_ref[1:] = x[1:] + alpha * dx
-                x_try, u_try = rollout_tracking(self.x0, u + alpha * du, x_ref, gains, vp)
-                m_try = self._merit(theta, x_try, u_try)
-                if math.isfinite(m_try) and m_try <= merit + s.armijo * alpha * min(predicted, 0.0):
-                    accepted = True
-                    break
-                alpha *= 0.5
-            if not accepted:
+            step = self._line_search(theta, x, u, dx, du, merit, predicted, None)
+            if step is None:
+                # open loop found no decrease: roll out tracking the QP's predicted states
+                if gains is None:
+                    gains, fresh_gains = self._feedback_gains(theta, a_mats, b_mats), True
+                step = self._line_search(theta, x, u, dx, du, merit, predicted, gains)
+                if step is None and not fresh_gains:
+                    # the gains came from an earlier plan: retry with gains of this trajectory
+                    gains, fresh_gains = self._feedback_gains(theta, a_mats, b_mats), True
+                    step = self._line_search(theta, x, u, dx, du, merit, predicted, gains)
+            if step is None:
                 # no decrease along a direction that promises almost none: a stationary point
                 converged = -predicted < s.stall_rtol * (1 + abs(merit))
                 status = "converged" if converged else "line_search_failed"
                 break
+            x_try, u_try, m_try = step
             step_size = float(np.max(np.abs(u_try - u)))
             u, x, merit = u_try, x_try, m_try
             if step_size < s.step_tol_n:
                 converged = True
                 status = "converged"
                 break
+        if gains is not None:
+            self._gains = gains
         return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=converged,
                           status=status, sqp_iterations=iterations, osqp_status=osqp_status,
                           kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start))
 
-    def _bounds(self, x, u, a_mats, b_mats) -> tuple[np.ndarray, np.ndarray]:
-        vp, s = self.vehicle, self.settings
-        c = x[1:] - np.einsum("tij,tj->ti", a_mats, x[:-1]) - np.einsum("tij,tj->ti", b_mats, u)
-        c[0] += a_mats[0] @ x[0]
-        u_lo = np.maximum(vp.thrust_min_n, u - s.trust_region_n)
-        u_hi = np.minimum(vp.thrust_max_n, u + s.trust_region_n)
-        n_t = self.horizon + 1
-        lo = np.concatenate([c.ravel(), u_lo.ravel(), np.tile(self._pos_lo, n_t)])
-        hi = np.concatenate([c.ravel(), u_hi.ravel(), np.tile(self._pos_hi, n_t)])
-        return lo, hi
+    def _line_search(self, theta, x, u, dx, du, merit, predicted, gains):
+        """Backtracking on the true merit along the QP step; each trial is a rollout of the
+        model, open loop (gains None) or tracking the QP's predicted states with LQR gains.
+        (x, u, merit) of the accepted trial, or None."""
+        s, vp = self.settings, self.vehicle
+        alpha = 1.0
+        x_ref = x.copy()
+        for _ in range(s.max_backtracks):
+            if gains is None:
+                u_try = np.clip(u + alpha * du, vp.thrust_min_n, vp.thrust_max_n)
+                x_try = rollout(self.x0, u_try, vp)
+            else:
+                x_ref[1:] = x[1:] + alpha * dx
+                x_try, u_try = rollout_tracking(self.x0, u + alpha * du, x_ref, gains, vp)
+            m_try = self._merit(theta, x_try, u_try)
+            if math.isfinite(m_try) and m_try <= merit + s.armijo * alpha * min(predicted, 0.0):
+                return x_try, u_try, m_try
+            alpha *= 0.5
+        return None
 
-    def _qp(self, p_data, ax, q, lo, hi, z_warm, y_warm):
+    def _fill_bounds(self, x, u) -> None:
+        """l, u of the QP in the step dz, in place: the thrust and trust box on du and the
+        hard region box on dr. The dynamics rows stay 0 = 0: every iterate is a rollout."""
+        vp, s = self.vehicle, self.settings
+        n_dyn, n_u = self._n_dyn, self._n_u
+        uf = u.ravel()
+        np.maximum(vp.thrust_min_n - uf, -s.trust_region_n, out=self._lo[n_dyn:n_dyn + n_u])
+        np.minimum(vp.thrust_max_n - uf, s.trust_region_n, out=self._hi[n_dyn:n_dyn + n_u])
+        r = x[1:, IDX_R].ravel()
+        np.subtract(self._pos_lo, r, out=self._lo[n_dyn + n_u:])
+        np.subtract(self._pos_hi, r, out=self._hi[n_dyn + n_u:])
+
+    def _qp(self, q, y_warm):
+        """One QP solve: set up on the first call, afterwards updated in place and
+        warm-started (dz = 0 and the last multipliers)."""
         s = self.settings
         if self._solver is None:
-            p = self._p_csc.copy()
-            p.data = p_data.copy()
-            a = self._a_csc.copy()
-            a.data = ax.copy()
+            p = sp.csc_matrix((self._px.copy(), self._p_indices.copy(), self._p_indptr.copy()),
+                              shape=(self.n_var, self.n_var))
+            a = sp.csc_matrix((self._ax.copy(), self._a_indices.copy(), self._a_indptr.copy()),
+                              shape=(self.n_con, self.n_var))
             self._solver = osqp.OSQP()
-            self._solver.setup(P=p, q=q, A=a, l=lo, u=hi, verbose=False, warm_starting=True,
-                               polishing=False, eps_abs=s.osqp_eps_abs, eps_rel=s.osqp_eps_rel,
-                               max_iter=s.osqp_max_iter, adaptive_rho=True)
+            self._solver.setup(P=p, q=q, A=a, l=self._lo.copy(), u=self._hi.copy(), verbose=False,
+                               warm_starting=True, polishing=False, eps_abs=s.osqp_eps_abs,
+                               eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True)
         else:
-            self._solver.update(q=q, l=lo, u=hi, Px=p_data.copy(), Ax=ax.copy())
+            self._solver.update(q=q, l=self._lo.copy(), u=self._hi.copy(), Px=self._px.copy(), Ax=self._ax.copy())
         if y_warm is not None:
-            self._solver.warm_start(x=z_warm, y=y_warm)
+            self._solver.warm_start(x=self._zero, y=y_warm)
         else:
-            self._solver.warm_start(x=z_warm)
+            self._solver.warm_start(x=self._zero)
         return self._solver.solve(raise_error=False)
