@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import protocol as pr
-from companion.link import (Endpoint, LinkError, TokenBucket, command_ack, companion_heartbeat, load_signing_key,
+from companion.link import (Endpoint, LinkError, SourceRates, command_ack, companion_heartbeat, load_signing_key,
                             mavlink, named_value_float, statustext)
 from companion.offboard import (Reference, Streamer, VehicleSnapshot, hold, min_jerk_path, ned_to_enu,
                                 return_waypoints, RETURN_SPEED_M_S, TAKEOFF_SPEED_M_S)
@@ -54,8 +54,8 @@ PRESS_GRACE_WALL_S = 0.3  # ... and at least this much wall time
 STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (PX4: ~1 s)
 SETTLE_TOL_M = 0.5
 FENCE_MARGIN_M = np.array([0.0, 0.0, 0.5])  # setpoints stay this far inside the region (above ground)
-GCS_RATE_HZ, GCS_BURST = 200.0, 400.0  # messages per second taken from the station link
-CMD_RATE_HZ, CMD_BURST = 50.0, 100.0  # commands per second for the companion
+GCS_RATE_HZ, GCS_BURST = 200.0, 400.0  # messages per second taken from each sender on the station link
+CMD_RATE_HZ, CMD_BURST = 50.0, 100.0  # commands per second for the companion, per sender
 OFFBOARD_CUSTOM_MODE = 6 << 16
 SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
 
@@ -122,8 +122,8 @@ class Daemon:
         self.t0_boot_ms = 0
         self.success = False
         self.last_gcs_hb = -math.inf
-        self._gcs_rate = TokenBucket(GCS_RATE_HZ, GCS_BURST)
-        self._cmd_rate = TokenBucket(CMD_RATE_HZ, CMD_BURST)
+        self._gcs_rate = SourceRates(GCS_RATE_HZ, GCS_BURST)  # per sender address
+        self._cmd_rate = SourceRates(CMD_RATE_HZ, CMD_BURST)
         self.flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
         self.started = bool(args.autostart)
         self.first_heartbeat_s: float | None = None
@@ -261,7 +261,10 @@ class Daemon:
         while not self.stop.is_set():
             for msg in self.gcs.receive(0.1):
                 now = time.monotonic()
-                if not self._gcs_rate.allow(now):
+                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT and msg.type == mavlink.MAV_TYPE_GCS:
+                    self.last_gcs_hb = now  # liveness before the rate limit: a flood must not starve it
+                source = getattr(msg, "src_addr", None)
+                if not self._gcs_rate.allow(source, now):
                     self.counters["gcs_rate_limited"] += 1
                     continue
                 try:
@@ -272,9 +275,6 @@ class Daemon:
 
     def _on_gcs(self, msg, now: float) -> None:
         kind = msg.get_msgId()
-        if kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            if msg.type == mavlink.MAV_TYPE_GCS:
-                self.last_gcs_hb = now
         tsys = getattr(msg, "target_system", None)
         tcomp = getattr(msg, "target_component", None)
         if tsys is not None and tsys not in (0, VEHICLE_SYS_ID):
@@ -282,7 +282,7 @@ class Daemon:
             return
         if tsys == VEHICLE_SYS_ID and tcomp == pr.COMPANION_COMP_ID:
             if kind == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
-                if not self._cmd_rate.allow(now):
+                if not self._cmd_rate.allow(getattr(msg, "src_addr", None), now):
                     self.counters["gcs_command_rate_limited"] += 1
                     return
                 self._on_command(msg)

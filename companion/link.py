@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 PEER_TIMEOUT_S = 10.0  # a silent peer is no longer sent to after this long (wall)
 MAX_PEERS = 4
+MAX_RATE_SOURCES = 16  # senders with their own rate limit
 MAX_DATAGRAM = 65535
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us ticks since 2015-01-01
@@ -90,6 +91,25 @@ class TokenBucket:
             self._tokens -= 1.0
             return True
         return False
+
+
+class SourceRates:
+    """Rate limits per sender: each source (a UDP address) has its own TokenBucket, so one noisy
+    sender cannot starve another. At most `max_sources` are remembered (the least recently
+    heard is forgotten, which only refills its bucket)."""
+
+    def __init__(self, rate_hz: float, burst: float, max_sources: int = MAX_RATE_SOURCES) -> None:
+        self.rate_hz, self.burst, self.max_sources = float(rate_hz), float(burst), int(max_sources)
+        self._buckets: collections.OrderedDict = collections.OrderedDict()
+
+    def allow(self, source, now_s: float) -> bool:
+        bucket = self._buckets.pop(source, None)
+        if bucket is None:
+            bucket = TokenBucket(self.rate_hz, self.burst)
+            while len(self._buckets) >= self.max_sources:
+                self._buckets.popitem(last=False)
+        self._buckets[source] = bucket
+        return bucket.allow(now_s)
 
 
 class _Writer:
@@ -182,7 +202,8 @@ class Endpoint:
 
     # --- input ------------------------------------------------------------------------
     def receive(self, timeout_s: float) -> list:
-        """Messages of every datagram waiting within timeout_s (each parsed on its own)."""
+        """Messages of every datagram waiting within timeout_s (each parsed on its own), each
+        with `src_addr`, the (host, port) it came from."""
         try:
             ready, _, _ = select.select([self.sock], [], [], timeout_s)
         except (OSError, ValueError):
@@ -201,7 +222,9 @@ class Endpoint:
             if addr not in self.peers and len(self.peers) >= MAX_PEERS:
                 del self.peers[min(self.peers, key=self.peers.get)]
             self.peers[addr] = now
-            out.extend(self.parse(data))
+            for msg in self.parse(data):
+                msg.src_addr = addr  # who sent it (per-sender rate limits)
+                out.append(msg)
         return out
 
     def parse(self, data: bytes) -> list:

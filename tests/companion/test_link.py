@@ -1,10 +1,11 @@
 """The companion's MAVLink endpoints: garbage is counted, signing drops unsigned commands."""
 import os
+import socket
 import time
 
 import pytest
 
-from companion.link import Endpoint, TokenBucket, load_signing_key, mavlink
+from companion.link import Endpoint, SourceRates, TokenBucket, load_signing_key, mavlink
 
 KEY = bytes(range(32))
 
@@ -56,3 +57,33 @@ def test_that_the_token_bucket_limits_the_rate():
     tb = TokenBucket(10.0, 5.0)
     taken = sum(tb.allow(t * 0.001) for t in range(1000))  # 1 s of a 1 kHz flood
     assert 10 <= taken <= 20
+
+
+def test_that_per_sender_rates_keep_a_quiet_sender_going_beside_a_flood():
+    rates = SourceRates(10.0, 5.0, max_sources=3)
+    flood = sum(rates.allow(("10.0.0.9", 1), t * 0.001) for t in range(1000))
+    quiet = sum(rates.allow(("10.0.0.1", 2), t * 0.1) for t in range(10))  # 10 Hz, in the same second
+    assert 10 <= flood <= 20 and quiet == 10
+
+
+def test_that_per_sender_rates_forget_the_least_recently_heard_sender():
+    rates = SourceRates(1.0, 1.0, max_sources=2)
+    assert rates.allow("a", 0.0) and not rates.allow("a", 0.1)
+    rates.allow("b", 0.2)
+    rates.allow("c", 0.3)  # "a" is forgotten: a fresh bucket
+    assert rates.allow("a", 0.4)
+
+
+def test_that_received_messages_carry_their_sender_address():
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 255, 190)),
+                 ep.local_address)
+        msgs = []
+        for _ in range(50):
+            msgs = ep.receive(0.1)
+            if msgs:
+                break
+        assert [m.src_addr for m in msgs] == [s.getsockname()]
+    ep.close()
