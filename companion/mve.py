@@ -170,11 +170,13 @@ def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
         if np.all(slack > 0):
             scale = np.linalg.norm(h @ shape, axis=1)
             gamma = min(1.0, 0.5 * float(np.min(slack / np.maximum(scale, 1e-300))))
-            if gamma > 1e-9:
+            if gamma > 1e-9 and _barrier_parts(h, b, d, gamma * shape) is not None:
                 return d, basis.vech(gamma * shape)
     centre, radius = chebyshev_centre(h, b)
     if not radius > 1e-12:
         raise MVEError("the polytope is empty (or has no interior)")
+    if _barrier_parts(h, b, centre, 0.5 * radius * np.eye(len(centre))) is None:
+        raise MVEError("no strictly feasible start (the polytope is too thin)")
     return centre, basis.vech(0.5 * radius * np.eye(len(centre)))
 
 

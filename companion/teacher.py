@@ -3,9 +3,11 @@
 It watches the flight sample by sample, seeing only what a person at the ground station
 sees: the drone's position and velocity now (never theta, never the plan's future). When
 the drone, extrapolated along its current velocity, is heading to miss the opening of the
-next gate, or to land away from the target, it decides on one of the six keys, and presses
-it after a human reaction time. Each gate and the landing are judged once per flight, so
-there are a few presses per flight at most. How a meant press comes out (slips, re-presses,
+next gate (judged shortly before the drone reaches it), it decides on one of the six keys,
+and presses it after a human reaction time. Where the last flight landed off the target,
+it corrects that in the next flight (a person who has just watched the drone fall short
+knows it will again). Each gate and the landing are judged once per flight, so there are
+a few presses per flight at most. How a meant press comes out (slips, re-presses,
 double presses) is `companion.slips.OperatorModel`, seeded.
 
 Because it consumes a stream (`observe` one sample at a time), the same teacher drives the
@@ -35,13 +37,10 @@ class TrajectorySample:
 class TeachingPolicy:
     """When the simulated operator presses, in one place (units in the names)."""
 
-    gate_lookahead_s: float = 1.5  # judges a gate when the drone is this long (at its speed) before it
+    gate_lookahead_s: float = 0.5  # judges a gate when the drone is this long (at its speed) before it
     gate_margin_m: float = 0.3  # wants the crossing this far inside the opening's edges
-    lag_slack_s: float = 0.5  # presses W when the drone is this late at a gate (vs steady progress)
-    stall_check_s: float = 1.0  # from this time on, a drone that is not moving forward ...
-    stall_speed_m_s: float = 1.0  # ... (slower than this, before the gates) gets a W
-    landing_judge_fraction: float = 0.8  # judges the landing at this fraction of the flight time
-    landing_margin_m: float = 1.0  # tolerates this much predicted landing error per axis
+    landing_margin_m: float = 0.9  # a landing further than this (per axis) off the target is a miss
+    landing_press_s: float = 2.8  # a landing missed last flight is corrected at this time of the next
     accel_time_constant_s: float = 0.2  # how quickly the operator's sense of acceleration follows the drone
     max_presses_per_flight: int = 3
 
@@ -57,14 +56,16 @@ class SimulatedOperator:
         self.rng = np.random.default_rng(seed)
         self.flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
         self._gates = sorted(scenario.gates, key=lambda g: g.x_slab_m[0])
+        self._landing_memory: Key | None = None  # the landing key the last flight called for
         self.start_flight()
 
     def start_flight(self) -> None:
-        """Forget the last flight's judgements."""
+        """Forget the last flight's judgements (but remember how it landed)."""
         self._judged: set[str] = set()
         self._pending: list[Press] = []
         self._intended = 0
         self._last: TrajectorySample | None = None
+        self._last_pos: np.ndarray | None = None
         self._accel = np.zeros(3)
         self.intended_log: list[tuple[Key, float, str]] = []  # (key, time, reason) of meant presses
 
@@ -73,6 +74,7 @@ class SimulatedOperator:
         pos = np.asarray(sample.pos_enu_m, dtype=float)
         vel = np.asarray(sample.vel_enu_m_s, dtype=float)
         if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
+            self._last_pos = pos
             self._track_acceleration(sample.t_s, vel)
             decision = self._judge(sample.t_s, pos, vel)
             if decision is not None and self._intended < self.policy.max_presses_per_flight:
@@ -87,8 +89,12 @@ class SimulatedOperator:
         return due
 
     def end_flight(self) -> list[Press]:
-        """The flight is over: presses still on their way are made now (in time order)."""
+        """The flight is over: presses still on their way are made now (in time order).
+
+        The operator also notes where it landed: a miss is corrected early in the next
+        flight (a person who has just watched the same flight fall short knows it will)."""
         due, self._pending = self._pending, []
+        self._landing_memory = None if self._last_pos is None else self._landing_key(self._last_pos)
         return due
 
     # ------------------------------------------------------------------ judgement
@@ -106,10 +112,10 @@ class SimulatedOperator:
         return pos + vel * tau_s + 0.5 * self._accel * tau_s ** 2
 
     def _judge(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> tuple[Key, str] | None:
-        if "stall" not in self._judged and t_s >= self.policy.stall_check_s:
-            self._judged.add("stall")
-            if vel[0] < self.policy.stall_speed_m_s and pos[0] < self._gates[0].x_slab_m[0]:
-                return Key.W, "not moving forward"
+        if (self._landing_memory is not None and "landing" not in self._judged
+                and t_s >= self.policy.landing_press_s):
+            self._judged.add("landing")
+            return self._landing_memory, "landed off target last flight"
         for gate in self._gates:
             if gate.name in self._judged:
                 continue
@@ -118,26 +124,12 @@ class SimulatedOperator:
                 self._judged.add(gate.name)  # already past it
                 continue
             if vel[0] <= 1e-3 or (x0 - pos[0]) / vel[0] > self.policy.gate_lookahead_s:
-                if t_s > self._expected_time(x0) + self.policy.lag_slack_s:
-                    self._judged.add(gate.name)
-                    return Key.W, f"late for gate {gate.name}"
                 return None  # not close yet: nothing else to judge before this gate
             self._judged.add(gate.name)
             t_cross = max(0.0, (x0 - pos[0]) / vel[0])
             key = self._gate_key(gate, self._extrapolate(pos, vel, t_cross))
             return (key, f"gate {gate.name}") if key is not None else None
-        if "landing" not in self._judged and t_s >= self.policy.landing_judge_fraction * self.flight_duration_s:
-            self._judged.add("landing")
-            # a landing drone brakes to rest: on average it covers half its speed times the time left
-            remaining = max(0.0, self.flight_duration_s - t_s)
-            key = self._landing_key(pos + 0.5 * vel * remaining)
-            return (key, "landing") if key is not None else None
         return None
-
-    def _expected_time(self, x_m: float) -> float:
-        """When steady progress from start to target would reach x_m."""
-        x_start, x_target = self.scenario.start_pos_enu_m[0], self.scenario.target_pos_enu_m[0]
-        return self.flight_duration_s * (x_m - x_start) / (x_target - x_start)
 
     def _gate_key(self, gate: Gate, crossing: np.ndarray) -> Key | None:
         m = self.policy.gate_margin_m
