@@ -47,6 +47,7 @@ log = logging.getLogger("lfc.companion")
 VEHICLE_SYS_ID = 1
 VEHICLE_COMP_ID = 1
 VEHICLE_LOST_S = 2.0  # wall: no telemetry for this long -> vehicle link lost
+REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it rebooted
 GCS_LOST_S = 3.0  # wall: no station heartbeat for this long -> station lost
 FLIGHT_LEAD_S = 0.3  # vehicle time between announcing a flight and its start
 PRESS_GRACE_S = 0.6  # vehicle time after a flight's end during which its presses are still taken
@@ -58,6 +59,14 @@ GCS_RATE_HZ, GCS_BURST = 200.0, 400.0  # messages per second taken from each sen
 CMD_RATE_HZ, CMD_BURST = 50.0, 100.0  # commands per second for the companion, per sender
 OFFBOARD_CUSTOM_MODE = 6 << 16
 SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
+
+
+def _planner_failures() -> tuple[type[BaseException], ...]:
+    """What a failed re-plan raises (the planner and ellipsoid stack is imported late)."""
+    from companion.mve import MVEError
+    from companion.planner import PlannerError
+
+    return PlannerError, MVEError, ValueError, ArithmeticError, np.linalg.LinAlgError
 
 
 class VehicleLost(RuntimeError):
@@ -127,6 +136,8 @@ class Daemon:
         self.flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
         self.started = bool(args.autostart)
         self.first_heartbeat_s: float | None = None
+        self.vehicle_rebooted = False
+        self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
 
     # ------------------------------------------------------------------ output
     def boot_ms(self) -> int:
@@ -178,7 +189,7 @@ class Daemon:
                 self.publish_theta_values()
             n += 1
             drops = self.dropped_total()
-            if n % 5 == 0 and drops != last_drops:
+            if n % 5 == 0 and drops != last_drops and drops > 0:
                 last_drops = drops
                 self.nvf("rx_drop", drops)
                 self.say(SEV_NOTICE, "drops " + " ".join(f"{k}={v}" for k, v in sorted(self.drop_counters().items())
@@ -212,6 +223,10 @@ class Daemon:
                         continue
                     snap = VehicleSnapshot(int(msg.time_boot_ms), tuple(ned_to_enu(vals[:3])),
                                            tuple(ned_to_enu(vals[3:])), time.monotonic())
+                    old = self.snapshot
+                    if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
+                        self.vehicle_rebooted = True  # a new clock: the main thread re-handshakes
+                        self.flown.clear()
                     self.snapshot = snap
                     self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
                     self.streamer.tick(snap)
@@ -236,6 +251,9 @@ class Daemon:
         s = self.snapshot
         if s is None or time.monotonic() - s.wall_s > VEHICLE_LOST_S:
             raise VehicleLost("no telemetry from the vehicle")
+        if self.vehicle_rebooted:
+            self.vehicle_rebooted = False
+            raise VehicleLost("the vehicle rebooted")
         return s.t_boot_ms * 1e-3
 
     def command(self, command: int, *params: float, timeout_s: float = 1.0, tries: int = 5) -> int:
@@ -431,12 +449,21 @@ class Daemon:
             if result != pr.ACCEPTED:
                 raise VehicleLost(f"arming refused (result {result})")
         start = self.scenario.start_pos_enu_m
-        here = self.snapshot.pos_enu_m
-        ref = min_jerk_path([here, (here[0], here[1], start[2]), start], self.vehicle_time_s() + 0.1,
-                            TAKEOFF_SPEED_M_S, label="takeoff")
+        waypoints, speed = self._to_start(self.snapshot.pos_enu_m)
+        ref = min_jerk_path(waypoints, self.vehicle_time_s() + 0.1, speed, label="takeoff")
         self.streamer.set_reference(ref)
         self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
         self.store.event("handshake", "offboard, armed, at start")
+
+    def _to_start(self, here) -> tuple[list, float]:
+        """Waypoints and speed from `here` to the start: up to the start's height, then straight
+        in if that is close, else the way back clear of the gate frames (after a re-handshake
+        the vehicle may be anywhere)."""
+        start = np.asarray(self.scenario.start_pos_enu_m, dtype=float)
+        up = np.array([here[0], here[1], max(here[2], start[2])])
+        if np.linalg.norm(up - start) < 1.0:
+            return [np.asarray(here, dtype=float), up, start], TAKEOFF_SPEED_M_S
+        return [np.asarray(here, dtype=float)] + return_waypoints(self.scenario, up), RETURN_SPEED_M_S
 
     def fly_return(self) -> None:
         """Back to the start, clear of the gate frames."""
@@ -455,6 +482,7 @@ class Daemon:
         plan = self.session.plan
         learner = self.session.learner
         self.store.begin_flight(k, plan.theta, learner.volume, len(learner.cuts), plan.status, plan.ok, plan.x, plan.u)
+        self.open_flight = k
         t0_s = self.vehicle_time_s() + FLIGHT_LEAD_S
         t0_ms = int(round(t0_s * 1e3))
         ref = Reference(plan.x[:, 0:3], plan.x[:, 3:6], self.scenario.dt_s, t0_ms * 1e-3, label=f"flight {k}")
@@ -475,6 +503,7 @@ class Daemon:
         flown = np.array([p for t, p in list(self.flown) if t0_ms <= t <= end_s * 1e3 + 1e-6], dtype=float)
         chk = self.scenario.check(flown) if len(flown) >= 2 else self.scenario.check(np.zeros((0, 3)))
         self.store.end_flight(k, "flown", flown, chk.gates_passed, chk.landing_error_m, chk.success)
+        self.open_flight = None
         self.say(SEV_INFO, f"flight {k}: gates {''.join('Y' if g else 'n' for g in chk.gates_passed)} "
                            f"land {chk.landing_error_m:.2f} m")
         return flown, chk
@@ -496,6 +525,7 @@ class Daemon:
     # ------------------------------------------------------------------ learning
     def decide(self, k: int) -> None:
         """The filter's verdict on flight k's presses, their cuts, theta_{k+1}, the new plan (journaled)."""
+        from companion.learner import CutOutcome
         from companion.session import Correction
 
         self.set_state(pr.State.UPDATING)
@@ -521,31 +551,56 @@ class Daemon:
                 corrections.append(Correction(v.key, v.t_s, self.session.step_of(v.t_s)))
         plan_before = self.session.plan
         theta_at = plan_before.theta
-        cut_rows = []
+        n_cuts = len(self.session.learner.cuts)
         try:
             outcomes, timing = self.session.update(corrections)
-            cut_rows = [(o.hyperplane, o.accepted, o.reason) for o in outcomes if o.hyperplane is not None]
-            for o in outcomes:
-                if not o.accepted:
-                    self.say(SEV_WARNING, f"cut rejected: {o.reason}"[:50])
-            if not self.session.plan.ok:
-                self.say(SEV_WARNING, f"plan: {self.session.plan.status}"[:50])
             log.info("update: %d corrections, %.0f ms", len(corrections), timing.iteration_ms)
-        except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
-            self.session.plan = plan_before  # keep the last good plan and say so
-            self.say(SEV_WARNING, f"planner failed, keeping plan: {err}"[:50])
-            self.store.event("planner_failure", str(err))
-        if not np.all(np.isfinite(self.session.plan.x)):
+        except _planner_failures() as err:
+            # the cuts made before the failure stand (journaled below); the flown plan is kept
+            outcomes = [CutOutcome(h, True, "applied") for h in self.session.learner.cuts[n_cuts:]]
             self.session.plan = plan_before
-            self.say(SEV_WARNING, "non-finite plan, keeping the last good one")
+            self.planner_failed(f"{type(err).__name__}: {err}")
+        cut_rows = [(o.hyperplane, o.accepted, o.reason) for o in outcomes if o.hyperplane is not None]
+        for o in outcomes:
+            if not o.accepted:
+                self.say(SEV_WARNING, f"cut rejected: {o.reason}"[:50])
+        self.session.plan = self._good_plan(self.session.plan, plan_before)
         self.store.decide_flight(k, rows, cut_rows, theta_at)
         self.publish_theta()
+
+    def planner_failed(self, text: str) -> None:
+        """Tell the station (STATUSTEXT) and the journal that the last good plan is kept."""
+        self.stats["planner_failures"] += 1
+        self.say(SEV_WARNING, f"planner failed, keeping plan: {text}"[:50])
+        self.store.event("planner_failure", text)
+
+    def _good_plan(self, plan, keep):
+        """`plan` if it can be flown (finite, solved or at least a finite iterate), else `keep`."""
+        if not (np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u))):
+            self.planner_failed("non-finite plan")
+            return keep
+        if plan.status.startswith("kept_last_good"):
+            self.planner_failed(plan.status)
+            return keep
+        if not plan.ok:
+            self.say(SEV_WARNING, f"plan: {plan.status}"[:50])
+        return plan
+
+    def replan_or_keep(self) -> None:
+        """Re-plan for theta_k (undo, reset, resume); on a planner failure keep the plan and say so."""
+        before = self.session.plan
+        try:
+            plan = self.session.planner.solve(self.session.theta)
+        except _planner_failures() as err:
+            self.planner_failed(f"{type(err).__name__}: {err}")
+            return
+        self.session.plan = self._good_plan(plan, before)
 
     def relearn(self) -> None:
         """Undo / reset: rebuild Omega_k from the journal's active cuts and re-plan."""
         self.relearn_requested = False
         self.session.learner.restore(self.store.active_cuts())
-        self.session.plan = self.session.planner.solve(self.session.theta)
+        self.replan_or_keep()
         self.publish_theta()
 
     def resume(self) -> int:
@@ -561,7 +616,7 @@ class Daemon:
                 log.warning("resume: %d journaled cuts no longer apply", len(bad))
         if not flights:
             if cuts:
-                self.session.plan = self.session.planner.solve(self.session.theta)
+                self.replan_or_keep()
             return 1
         last = flights[-1]
         th = ", ".join(f"{v:.4f}" for v in self.session.theta)
@@ -577,7 +632,7 @@ class Daemon:
                 self.store.end_flight(last.k, "interrupted", None, None, None, False)
             self.decide(last.k)
         else:
-            self.session.plan = self.session.planner.solve(self.session.theta)
+            self.replan_or_keep()
         return last.k + 1
 
     # ------------------------------------------------------------------ the loop
@@ -632,11 +687,12 @@ class Daemon:
                 if not self._at_start_ready():
                     self.handshake()
                 while not self.stop.is_set():
+                    if self.finish_requested or k > self.args.max_flights:  # after a flight cut short
+                        return False
                     if self.relearn_requested:
                         self.relearn()
                     if not self.gcs_alive() and not self.args.no_gcs_required:
-                        self.set_state(pr.State.HOLDING)
-                        self.wait_vehicle(0.0, cond=self.gcs_alive, timeout_wall_s=1e9)
+                        self.hold_for_station()
                     _, chk = self.fly_flight(k)
                     plan_chk = self.session.check(self.session.plan)
                     self.success = chk.success if self.args.success == "flown" else plan_chk.success
@@ -652,17 +708,46 @@ class Daemon:
                     k += 1
                     self.fly_return()
             except VehicleLost as err:
-                self.say(SEV_WARNING, f"vehicle lost: {err}"[:50])
-                self.store.event("vehicle_lost", str(err))
-                self.streamer.set_reference(None)
-                self.window = FlightWindow(k, 0, 0.0, False)
-                while not self.vehicle_alive():
-                    if self.stop.wait(0.2):
-                        raise SessionEnded(pr.Action.ABORT)
+                k = self.on_vehicle_lost(err, k)
             except SessionEnded as end:
                 if end.action == pr.Action.ABORT:
                     return True
                 raise
+
+    def hold_for_station(self) -> None:
+        """Ground station lost (the flight before is finished): hold at the start until it is back."""
+        self.set_state(pr.State.HOLDING)
+        self.say(SEV_WARNING, "station lost: holding at the start")
+        self.store.event("gcs_lost", f"no station heartbeat for {GCS_LOST_S:g} s, holding before flight "
+                                     f"{self.flight_k + 1}")
+        while not self.wait_vehicle(0.0, cond=self.gcs_alive, timeout_wall_s=60.0):
+            pass
+        self.store.event("gcs_back", "station heartbeat again")
+        self.say(SEV_NOTICE, "station back")
+
+    def on_vehicle_lost(self, err: VehicleLost, k: int) -> int:
+        """Vehicle link lost: stop streaming; a flight cut short is ended "interrupted" and its
+        presses decided (as on a resume); wait for telemetry, then the caller re-handshakes.
+        Returns the next flight."""
+        self.say(SEV_WARNING, f"vehicle lost: {err}"[:50])
+        self.store.event("vehicle_lost", str(err))
+        self.streamer.set_reference(None)
+        with self.press_lock:
+            self.window = FlightWindow(k, 0, 0.0, False)
+        if self.open_flight is not None:
+            cut_short, self.open_flight = self.open_flight, None
+            self.store.end_flight(cut_short, "interrupted", None, None, None, False)
+            self.decide(cut_short)
+            k = cut_short + 1
+        while not self.vehicle_alive():
+            if self.stop.wait(0.2):
+                raise SessionEnded(pr.Action.ABORT)
+            self._poll_controls(False)
+        self.flown.clear()
+        self.vehicle_rebooted = False
+        self.store.event("vehicle_back", "telemetry again: re-handshake")
+        self.say(SEV_NOTICE, "vehicle back: re-handshake")
+        return k
 
     def _at_start_ready(self) -> bool:
         vs = self.vstatus

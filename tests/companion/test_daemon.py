@@ -1,7 +1,9 @@
-"""The correction protocol's validation (companion.protocol) and the daemon's refusal of a bad model."""
+"""The correction protocol's validation (companion.protocol), the daemon's refusal of a bad model, and its
+handling of planner failures (keep the flown plan, tell the station)."""
 import math
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -50,3 +52,101 @@ def test_that_the_daemon_does_not_import_torch_or_matplotlib():
             "print(any(m in sys.modules for m in ('torch', 'matplotlib', 'training')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "False"
+
+
+# --- planner failure: the daemon in this process, its station link a real UDP socket -------------
+
+@pytest.fixture
+def daemon_and_station(tmp_path):
+    from companion.daemon import Daemon, build_parser
+    from companion.filter import PassThroughFilter
+    from companion.link import Endpoint
+    from companion.scenario import load_scenario
+    from companion.session import TeachingSession
+    from companion.store import Store
+
+    scenario = load_scenario("paper")
+    session = TeachingSession(scenario, "4d")
+    station = Endpoint("udpin:127.0.0.1:0", pr.GCS_SYS_ID, 190, name="station")
+    args = build_parser().parse_args(["--vehicle", "udpin:127.0.0.1:0", "--gcs",
+                                      f"udpout:127.0.0.1:{station.local_address[1]}", "--filter", "off"])
+    store = Store(tmp_path / "state.db")
+    daemon = Daemon(args, scenario, session, PassThroughFilter(), store, None)
+    plan = session.plan
+    store.begin_flight(1, plan.theta, session.learner.volume, 0, plan.status, plan.ok, plan.x, plan.u)
+    store.add_press(7, 1, int(Key.W), 2.0, session.step_of(2.0), None, pr.GCS_SYS_ID, 190)
+    yield daemon, station
+    daemon.vehicle.close()
+    daemon.gcs.close()
+    station.close()
+    store.close()
+
+
+def _texts(station, timeout_s=1.0):
+    out, deadline = [], time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        out += [m.text for m in station.receive(0.05) if m.get_type() == "STATUSTEXT"]
+    return out
+
+
+def test_that_a_planner_exception_keeps_the_flown_plan_journals_the_cuts_and_tells_the_station(daemon_and_station):
+    from companion.planner import PlannerError
+
+    daemon, station = daemon_and_station
+    session = daemon.session
+    flown = session.plan
+
+    def update_that_fails_in_the_replan(corrections):
+        cuts, _ = session.cuts_for(session.plan, corrections)
+        session.learner.add_cuts(cuts)
+        raise PlannerError("qp_failed: primal infeasible")
+
+    session.update = update_that_fails_in_the_replan
+    daemon.decide(1)
+    assert session.plan is flown
+    assert any(t.startswith("planner failed, keeping plan") for t in _texts(station))
+    store = daemon.store
+    assert [k for _, k, _ in store.events("planner_failure")] == ["planner_failure"]
+    assert len(store.active_cuts()) == len(session.learner.cuts) == 1  # memory and journal agree
+    assert store.flights()[0].outcome == "decided"
+    assert store.presses(flight=1)[0].verdict == "accepted"
+
+
+@pytest.mark.parametrize("broken", ["non-finite", "kept_last_good"])
+def test_that_an_unflyable_new_plan_is_replaced_by_the_flown_one(daemon_and_station, broken):
+    from dataclasses import replace
+
+    from companion.session import UpdateTiming
+
+    daemon, station = daemon_and_station
+    session = daemon.session
+    flown = session.plan
+
+    def update(corrections):
+        x = flown.x.copy()
+        if broken == "non-finite":
+            x[10, 0] = math.nan
+        session.plan = replace(flown, x=x, ok=False, status="kept_last_good: line_search_failed"
+                               if broken == "kept_last_good" else "max_iterations")
+        return [], UpdateTiming(0.0, 0.0, 0.0)
+
+    session.update = update
+    daemon.decide(1)
+    assert session.plan is flown
+    assert any(t.startswith("planner failed") for t in _texts(station))
+    assert daemon.stats["planner_failures"] == 1
+
+
+def test_that_a_failing_replan_on_undo_keeps_the_plan(daemon_and_station):
+    from companion.planner import PlannerError
+
+    daemon, station = daemon_and_station
+    flown = daemon.session.plan
+
+    def solve(theta, u_init=None):
+        raise PlannerError("no finite plan")
+
+    daemon.session.planner.solve = solve
+    daemon.relearn()
+    assert daemon.session.plan is flown
+    assert any("planner failed" in t for t in _texts(station))

@@ -1,0 +1,121 @@
+"""Failure handling with real processes over UDP (issue 5, daemon): the ground station goes quiet
+(its heartbeats stop), the vehicle goes quiet (the sitl process is stopped, then continued)."""
+import os
+import signal
+import time
+
+import pytest
+
+from companion import protocol as pr
+from lfc.bench_companion import SetpointTap
+from lfc.station import Station
+from tests.system.conftest import log_tail
+
+pytestmark = pytest.mark.system
+
+START_ENU_M = (-16.0, 0.0, 4.0)  # scenarios/paper.toml
+
+
+def _until(station, cond, timeout_s, on_msg=None):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for msg in station.poll(0.02):
+            if on_msg is not None:
+                on_msg(msg)
+        if cond():
+            return True
+    return False
+
+
+def _enu(pos_ned_msg):
+    return pos_ned_msg.y, pos_ned_msg.x, -pos_ned_msg.z
+
+
+def _near_start(station, tol_m=1.0):
+    if not station.positions:
+        return False
+    e = _enu(station.positions[-1])
+    return sum((a - b) ** 2 for a, b in zip(e, START_ENU_M)) ** 0.5 < tol_m
+
+
+def _events(db, kind):
+    return [r[0] for r in db.execute("SELECT text FROM events WHERE kind = ? ORDER BY id", (kind,))]
+
+
+def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_until_it_is_back(system):
+    system.sitl()
+    comp = system.companion("--max-flights", "4")
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=300)
+    db = system.db()
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
+        st.heartbeat = lambda: None  # the station goes quiet (it still listens)
+        t_quiet = time.monotonic()
+        assert _until(st, lambda: st.view.state == pr.State.HOLDING, 40), log_tail(comp)
+        assert time.monotonic() - t_quiet >= 3.0 - 0.2  # GCS_LOST_S
+        flights = db.execute("SELECT k, outcome FROM flights ORDER BY k").fetchall()
+        assert flights and all(o == "decided" for _, o in flights), flights  # the flight it flew was finished
+        held_k = flights[-1][0]
+        st.positions.clear()
+        assert _until(st, lambda: len(st.positions) > 20, 5)
+        assert _near_start(st), _enu(st.positions[-1])
+        # it stays there while the station is quiet: no next flight
+        assert not _until(st, lambda: st.view.state != pr.State.HOLDING, 2.5)
+        assert _near_start(st)
+        assert db.execute("SELECT MAX(k) FROM flights").fetchone()[0] == held_k
+        del st.heartbeat  # the station is back
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == held_k + 1, 15), \
+            log_tail(comp)
+        st.control(pr.Action.ABORT)
+        assert _until(st, lambda: comp.poll() is not None, 60), log_tail(comp)
+    finally:
+        st.close()
+    assert comp.returncode in (0, 1), log_tail(comp)
+    assert len(_events(db, "gcs_lost")) == 1 and len(_events(db, "gcs_back")) == 1
+    assert any("station lost" in t for t in st.texts) and any("station back" in t for t in st.texts)
+
+
+def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is_back(system):
+    sitl = system.sitl()
+    comp = system.companion("--max-flights", "2")
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=400)
+    tap = SetpointTap(system.vport)
+    db = system.db()
+    states = []
+
+    def record_state(_msg):
+        if not states or states[-1] != st.view.state:
+            states.append(st.view.state)
+
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
+        seq = st.press(3, float("nan"), 1)  # a press of the flight that will be cut short
+        assert _until(st, lambda: seq in st.acks, 3)
+        os.kill(sitl.pid, signal.SIGSTOP)  # the vehicle stops sending
+        t_stop = time.time()
+        try:
+            assert _until(st, lambda: any("vehicle lost" in t for t in st.texts), 6), log_tail(comp)
+            _until(st, lambda: False, 1.0)
+            t_cont = time.time()
+            late = [t for t in tap.arrivals_s if t_stop + 0.1 < t < t_cont]
+            assert late == [], f"{len(late)} setpoints while the vehicle was silent"
+        finally:
+            os.kill(sitl.pid, signal.SIGCONT)
+        states.clear()
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 2, 40, record_state), \
+            log_tail(comp)
+        assert pr.State.STARTING in states, states  # the handshake again
+        assert [t for t in tap.arrivals_s if t > t_cont], "no setpoints after the vehicle came back"
+        assert _until(st, lambda: comp.poll() is not None, 90), log_tail(comp)
+    finally:
+        tap.close()
+        st.close()
+        if sitl.poll() is None:
+            os.kill(sitl.pid, signal.SIGCONT)
+    assert comp.returncode in (0, 1), log_tail(comp)
+    assert len(_events(db, "vehicle_lost")) >= 1 and len(_events(db, "vehicle_back")) >= 1
+    assert len(_events(db, "handshake")) == 2
+    flights = dict(db.execute("SELECT k, outcome FROM flights").fetchall())
+    assert flights == {1: "decided", 2: "decided"}, flights
+    assert db.execute("SELECT verdict FROM presses WHERE seq = ?", (seq,)).fetchone()[0] is not None
+    assert len(_events(db, "done")) == 1
