@@ -1,6 +1,7 @@
-"""`lfc bench`: timings of the learning iteration (4-D vs 7-D), the correction filter and the simulator.
+"""`lfc bench`: timings of the learning iteration (4-D vs 7-D), the correction filter, the simulator
+and the companion daemon.
 
-    lfc bench [--only core,filter,sitl] [--repeats N] [--iterations K] [--json]
+    lfc bench [--only core,filter,sitl,companion] [--repeats N] [--iterations K] [--json]
 
 core: a fixed, seeded teaching session per cost family. The corrections come from a
 synthetic operator who knows theta* and answers with eq. 6: at the current plan it
@@ -11,7 +12,13 @@ stdout line is one JSON object:
 
     {"4d": {"iteration_ms": {"median", "min", "max"}, "plan_ms": ..., "cut_ms": ..., "mve_ms": ...},
      "7d": {...}, "ratio_4d_7d": 4-D iteration median / 7-D iteration median,
-     "filter": companion.filter.bench(), "sitl": sitl_mock.bench.run()}
+     "filter": companion.filter.bench(), "sitl": sitl_mock.bench.run(),
+     "companion": lfc.bench_companion.run()}
+
+companion: `lfc sitl --speed 1` and `lfc companion` as processes over UDP, the bench as the
+ground station (about 15 s; leave it out with --only core,filter,sitl): setpoint interval
+median / p99 at 50 Hz during a replan (goal p99 <= 30 ms), the companion's RSS (goal <= 150
+MB) and the time from its process start to its first HEARTBEAT (goal <= 2 s).
 """
 from __future__ import annotations
 
@@ -23,7 +30,7 @@ import sys
 
 from lfc.learn import _positive_int  # the same argument check as `lfc learn`
 
-PARTS = ("core", "filter", "sitl")
+PARTS = ("core", "filter", "sitl", "companion")
 # theta* of the synthetic operator, per family: the same cost written in each family's features
 THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.25)}
 
@@ -31,7 +38,7 @@ THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0
 def build_parser() -> argparse.ArgumentParser:
     """The command line of `lfc bench`."""
     p = argparse.ArgumentParser(prog="lfc bench", description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", type=_parts, default=PARTS, help="comma-separated subset of core,filter,sitl")
+    p.add_argument("--only", type=_parts, default=PARTS, help="comma-separated subset of " + ",".join(PARTS))
     p.add_argument("--repeats", type=_positive_int, default=1, help="repeat each core session this many times")
     p.add_argument("--iterations", type=_positive_int, default=12, help="learning iterations per core session")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last stdout line")
@@ -116,6 +123,13 @@ def run(parts=PARTS, iterations: int = 12, repeats: int = 1) -> dict:
             result["sitl"] = {"skipped": f"sitl_mock.bench not available ({err})"}
         else:
             result["sitl"] = sitl_bench.run()
+    if "companion" in parts:
+        from lfc import bench_companion
+
+        try:
+            result["companion"] = bench_companion.run()
+        except bench_companion.BenchError as err:
+            result["companion"] = {"skipped": str(err)}
     return result
 
 
@@ -142,6 +156,20 @@ def format_table(result: dict) -> str:
         s = result["sitl"]
         lines.append("sitl: " + (f"{s['sim_speed_x']}x real time, RK4 {s['rk4_hz']} Hz" if "sim_speed_x" in s
                                  else s.get("skipped", json.dumps(s))))
+    if "companion" in result:
+        c = result["companion"]
+        if "skipped" in c:
+            lines.append(f"companion: {c['skipped']}")
+        else:
+            iv, g = c["setpoint_interval_ms"], c["goals"]
+            lines.append(f"companion: first heartbeat {c['startup_to_first_heartbeat_s']:.2f} s after start "
+                         f"(goal <= {g['startup_s']:g}), RSS {c['rss_mb']:.0f} MB, peak {c['rss_peak_mb']:.0f} MB "
+                         f"(goal <= {g['rss_mb']:g})")
+            for name in ("replan", "flight", "run"):
+                s = iv[name]
+                lines.append(f"  setpoint interval, {name:<6} median {s['median']} ms, p99 {s['p99']} ms, "
+                             f"max {s['max']} ms (n {s['n']})")
+            lines.append(f"  goals met: {c['ok']} (p99 during the replan <= {g['setpoint_p99_ms']:g} ms)")
     return "\n".join(lines)
 
 

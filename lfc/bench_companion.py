@@ -10,20 +10,24 @@ station (lfc.station). It measures
   peer on the companion's vehicle port (a logger on the vehicle's network, 1/155) and gets
   every SET_POSITION_TARGET_LOCAL_NED the companion sends, stamped by the kernel on
   arrival (SO_TIMESTAMPNS), so the bench's own scheduling does not enter the intervals.
-  Median and p99 of the intervals during the replan (state `updating`, after a flight
-  with corrections) and over the whole run (goal p99 <= 30 ms = 1.5 x the nominal 20 ms);
-- the companion's resident memory, now and peak (VmRSS, VmHWM; goal <= 150 MB).
+  Median and p99 of the intervals during the replan (state `updating` after flight 1, in
+  which the bench pressed W, up, W: filter, cuts, ellipsoid, re-plan), during flight 1, and
+  over the whole run (goal: p99 during the replan <= 30 ms = 1.5 x the nominal 20 ms);
+- the companion's resident memory after the replan, now and peak (VmRSS, VmHWM; goal <= 150 MB).
 
 One JSON object (the "companion" key of `lfc bench --json`):
     {"startup_to_first_heartbeat_s", "rss_mb", "rss_peak_mb",
-     "setpoint_interval_ms": {"replan": {"median","p99","max","n"}, "run": {...}},
-     "replan_wall_s", "flight_presses", "goals": {...}, "ok"}
+     "setpoint_interval_ms": {"replan" | "flight" | "run": {"median", "p99", "max", "n"}},
+     "replan_wall_s", "flight_presses": {"sent", "acked"}, "kernel_timestamps", "companion_exit",
+     "goals": {"setpoint_p99_ms", "rss_mb", "startup_s"}, "ok"}
+The processes' logs are kept (and named in the BenchError) only when the bench fails.
 """
 from __future__ import annotations
 
 import math
 import os
 import select
+import shutil
 import socket
 import struct
 import subprocess
@@ -41,6 +45,10 @@ TAP_HEARTBEAT_S = 2.0  # the companion forgets a silent peer after 10 s
 NOMINAL_INTERVAL_MS = 20.0
 GOALS = {"setpoint_p99_ms": 1.5 * NOMINAL_INTERVAL_MS, "rss_mb": 150.0, "startup_s": 2.0}
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
+
+
+class BenchError(RuntimeError):
+    """The companion bench could not run to its measurement (a process did not start or answer)."""
 
 
 def _msg_id(frame: bytes) -> int:
@@ -186,7 +194,7 @@ def run(timeout_s: float = 90.0, presses: int = 3) -> dict:
     comp = lfc_process(["companion", "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs", f"udpout:127.0.0.1:{gport}",
                         "--state", str(tmp / "state.db"), "--autostart", "--max-flights", "1"], tmp / "companion.log")
     tap = None
-    result: dict = {"log_dir": str(tmp)}
+    result: dict = {}
     try:
         startup = None
         deadline = t_spawn + timeout_s
@@ -196,7 +204,7 @@ def run(timeout_s: float = 90.0, presses: int = 3) -> dict:
                     startup = time.monotonic() - t_spawn
                     break
         if startup is None:
-            raise RuntimeError(f"no companion heartbeat (see {tmp})")
+            raise BenchError(f"no companion heartbeat (see {tmp})")
         result["startup_to_first_heartbeat_s"] = round(startup, 3)
         tap = SetpointTap(vport)
         view = station.view
@@ -215,7 +223,7 @@ def run(timeout_s: float = 90.0, presses: int = 3) -> dict:
                 t_returning = time.time()
                 break
         if t_returning is None:
-            raise RuntimeError(f"the companion did not finish its replan in {timeout_s} s (see {tmp})")
+            raise BenchError(f"the companion did not finish its replan in {timeout_s} s (see {tmp})")
         time.sleep(0.5)
         result["rss_mb"], result["rss_peak_mb"] = memory_mb(comp.pid)
         result["setpoint_interval_ms"] = {"replan": interval_stats(tap.intervals_ms(t_updating, t_returning)),
@@ -230,6 +238,7 @@ def run(timeout_s: float = 90.0, presses: int = 3) -> dict:
         result["companion_exit"] = stop_process(comp)
         stop_process(sitl)
         station.close()
+    shutil.rmtree(tmp, ignore_errors=True)
     p99 = result["setpoint_interval_ms"]["replan"]["p99"]
     result["goals"] = dict(GOALS)
     result["ok"] = bool(p99 is not None and p99 <= GOALS["setpoint_p99_ms"]
