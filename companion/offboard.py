@@ -33,6 +33,7 @@ ACC_LIMIT_M_S2 = 50.0
 RETURN_SPEED_M_S = 4.0  # mean speed of the way back to the start
 TAKEOFF_SPEED_M_S = 1.5
 FRAME_CLEARANCE_M = 3.0  # the way back passes this far beside the widest gate frame
+SLAB_EXIT_M = 1.0  # the way back leaves a gate's slab along x when it starts this close to it
 
 
 def enu_to_ned(v_enu) -> np.ndarray:
@@ -137,8 +138,9 @@ def min_jerk_path(waypoints, t0_s: float, speed_m_s: float, dt_s: float = 0.05, 
 
 
 def return_waypoints(scenario, from_enu_m) -> list[np.ndarray]:
-    """The way back to the start, clear of every gate frame: sideways to a lane beside all
-    the frames (y beyond the widest frame, plus FRAME_CLEARANCE_M), along it, then in."""
+    """The way back to the start, clear of every gate frame: out of a gate's slab along x if it
+    starts in one (in its opening), sideways to a lane beside all the frames (y beyond the
+    widest frame, plus FRAME_CLEARANCE_M), along it, then in."""
     start = np.asarray(scenario.start_pos_enu_m, dtype=float)
     here = np.asarray(from_enu_m, dtype=float)
     y_hi = max(g.ref_enu_m[1] + g.width_m for g in scenario.gates) + FRAME_CLEARANCE_M
@@ -146,7 +148,15 @@ def return_waypoints(scenario, from_enu_m) -> list[np.ndarray]:
     lo, hi = scenario.region_lo_m, scenario.region_hi_m
     lane = y_hi if y_hi < hi[1] - 0.5 else y_lo
     lane = float(np.clip(lane, lo[1] + 0.5, hi[1] - 0.5))
-    return [here, np.array([here[0], lane, here[2]]), np.array([start[0], lane, start[2]]), start]
+    out = [here]
+    for g in scenario.gates:  # inside a gate's slab (in its opening): out along x first, towards the start
+        x0, x1 = g.x_slab_m
+        if x0 - SLAB_EXIT_M < here[0] < x1 + SLAB_EXIT_M and g.ref_enu_m[1] <= here[1] <= g.ref_enu_m[1] + g.width_m \
+                and g.ref_enu_m[2] <= here[2] <= g.ref_enu_m[2] + g.height_m:
+            exit_x = x0 - SLAB_EXIT_M - 0.5 if start[0] < x0 else x1 + SLAB_EXIT_M + 0.5
+            out.append(np.array([exit_x, here[1], here[2]]))
+    p = out[-1]
+    return out + [np.array([p[0], lane, p[2]]), np.array([start[0], lane, start[2]]), start]
 
 
 def path_clear_of_frames(scenario, pos_enu_m: np.ndarray, margin_m: float = 0.5) -> bool:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from companion import protocol as pr
@@ -150,3 +151,16 @@ def test_that_a_failing_replan_on_undo_keeps_the_plan(daemon_and_station):
     daemon.relearn()
     assert daemon.session.plan is flown
     assert any("planner failed" in t for t in _texts(station))
+
+
+@pytest.mark.parametrize("here", [(-16.0, 0.0, 0.0), (-15.6, 0.3, 3.8), (12.0, 0.0, 12.0), (-4.5, 1.0, 6.0),
+                                  (5.0, -3.0, 0.0)])
+def test_that_the_way_to_the_start_after_a_handshake_is_clear_of_the_gate_frames(daemon_and_station, here):
+    from companion.offboard import min_jerk_path, path_clear_of_frames
+
+    daemon, _ = daemon_and_station
+    waypoints, speed = daemon._to_start(here)
+    ref = min_jerk_path(waypoints, 0.0, speed)
+    samples = np.array([ref.sample(t).pos_enu_m for t in np.arange(0.0, ref.end_s + 0.05, 0.05)])
+    assert np.allclose(samples[-1], daemon.scenario.start_pos_enu_m)
+    assert path_clear_of_frames(daemon.scenario, samples)  # (-4.5, 1, 6) is in gate A's opening

@@ -119,3 +119,25 @@ def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is
     assert flights == {1: "decided", 2: "decided"}, flights
     assert db.execute("SELECT verdict FROM presses WHERE seq = ?", (seq,)).fetchone()[0] is not None
     assert len(_events(db, "done")) == 1
+
+
+def test_that_a_rebooted_vehicle_is_armed_and_flown_again(system):
+    sitl = system.sitl()
+    comp = system.companion("--max-flights", "2")
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=500)
+    db = system.db()
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
+        sitl.kill()  # the vehicle reboots: a new process on the same port, on the ground, disarmed, clock at 0
+        sitl.wait(5)
+        system.sitl()
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 2, 60), log_tail(comp)
+        assert _until(st, lambda: comp.poll() is not None, 90), log_tail(comp)
+    finally:
+        st.close()
+    assert comp.returncode in (0, 1), log_tail(comp)
+    assert len(_events(db, "handshake")) == 2
+    assert dict(db.execute("SELECT k, outcome FROM flights").fetchall()) == {1: "decided", 2: "decided"}
+    # flight 2's flown trajectory is on the new vehicle's clock only
+    t0, flown = db.execute("SELECT t0_boot_ms, flown FROM flights WHERE k = 2").fetchone()
+    assert t0 is not None and flown is not None
