@@ -172,11 +172,14 @@ def round_stats(sessions: list[dict]) -> dict:
             "success_rate": _rounded(len(flights) / len(sessions)) if sessions else None,
             "mean": _rounded(statistics.fmean(flights)) if flights else None,
             "median": _rounded(float(statistics.median(flights))) if flights else None,
-            "mean_capped": _rounded(statistics.fmean(cap)) if cap else None}
+            "mean_capped": _rounded(statistics.fmean(cap)) if cap else None,
+            "median_capped": _rounded(float(statistics.median(cap))) if cap else None}
 
 
 def rounds_table(results: list[dict], slips) -> dict:
-    """rounds[cost][slip] = {"on", "off", "reduction" (1 - mean_on / mean_off, None if n/a)}."""
+    """rounds[cost][slip] = {"on", "off", "reduction" (1 - mean_on / mean_off over successful
+    sessions, None if n/a), "reduction_median_capped" (1 - median_on / median_off with each failed
+    session counted at its flight cap: what "median flights with the filter on" compares)}."""
     table: dict = {}
     for cost in COSTS:
         table[cost] = {}
@@ -187,6 +190,8 @@ def rounds_table(results: list[dict], slips) -> dict:
                                           and r["task"]["slip_rate"] == slip and r["task"]["filter_on"] == on])
             on_mean, off_mean = cell["on"]["mean"], cell["off"]["mean"]
             cell["reduction"] = _rounded(1 - on_mean / off_mean) if on_mean and off_mean else None
+            on_med, off_med = cell["on"]["median_capped"], cell["off"]["median_capped"]
+            cell["reduction_median_capped"] = _rounded(1 - on_med / off_med) if on_med and off_med else None
             table[cost][str(slip)] = cell
     return table
 

@@ -257,22 +257,26 @@ def _timing(summary, context) -> list[str]:
 
 def _cell(c):
     return f"{_pct(c['success_rate'])} ({c['successes']}/{c['n']}) | {_f(c['mean'], '{:.2f}')} | " \
-           f"{_f(c['median'], '{:.1f}')} | {_f(c['mean_capped'], '{:.2f}')}"
+           f"{_f(c['median'], '{:.1f}')} | {_f(c['mean_capped'], '{:.2f}')} | {_f(c.get('median_capped'), '{:.1f}')}"
 
 
 def _rounds(summary, context) -> list[str]:
     lines = ["## Rounds: flights to success with and without the filter", "",
              "Success rate over the seeds; mean and median flights to success over the sessions that "
              "succeeded (n/a where none did; a session's count includes the successful flight); "
-             "\"capped\": the mean with each failed session counted at its flight cap (a lower bound); "
-             "reduction = 1 - mean(on) / mean(off) over successful sessions (paper: about "
-             f"{_pct(context['paper']['rounds_reduction'])}).", ""]
+             "\"capped\": the mean and the median with each failed session counted at its flight cap (a lower "
+             "bound); reduction = 1 - mean(on) / mean(off) over successful sessions, and "
+             "1 - median(on) / median(off) of the capped counts (paper: about "
+             f"{_pct(context['paper']['rounds_reduction'])} fewer rounds).", ""]
     for cost, cells in summary["rounds"].items():
         lines += [f"### {cost.upper()} (at most {summary['max_flights'][cost]} flights per session)", "",
-                  "| slip rate | on: success | on: mean | on: median | on: capped | off: success | off: mean | "
-                  "off: median | off: capped | reduction |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| slip rate | on: success | on: mean | on: median | on: mean capped | on: median capped | "
+                  "off: success | off: mean | off: median | off: mean capped | off: median capped | "
+                  "reduction (means) | reduction (capped medians) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for slip, c in cells.items():
-            lines.append(f"| {slip} | {_cell(c['on'])} | {_cell(c['off'])} | {_pct(c['reduction'])} |")
+            lines.append(f"| {slip} | {_cell(c['on'])} | {_cell(c['off'])} | {_pct(c['reduction'])} | "
+                         f"{_pct(c.get('reduction_median_capped'))} |")
         lines.append("")
     return lines
 
