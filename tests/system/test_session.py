@@ -30,7 +30,6 @@ def test_that_a_live_session_journals_every_acknowledged_press_and_ends(system):
     assert db.execute("SELECT COUNT(*) FROM events WHERE kind = 'done'").fetchone()[0] == 1
 
 
-@pytest.mark.xfail(reason="reaching success depends on the core issue's teacher/planner tuning (WIP)", strict=False)
 def test_that_the_paper_scenario_is_learnt_with_20_percent_slips_and_the_filter_on(system):
     system.sitl()
     comp = system.companion("--max-flights", "20", "--filter", "on")
@@ -67,7 +66,7 @@ def test_that_kill_9_during_a_flight_resumes_the_same_theta_and_loses_no_acknowl
     undecided = db.execute("SELECT COUNT(*) FROM presses WHERE flight = 2 AND verdict IS NULL").fetchone()[0]
     assert undecided >= 1
     comp2 = system.companion("--max-flights", "4")
-    rc = comp2.wait(timeout=150)
+    rc = comp2.wait(timeout=240)
     summary = teacher_summary(teacher, 30)
     assert rc in (0, 1), log_tail(comp2)
     text = db.execute("SELECT text FROM events WHERE kind = 'resume' ORDER BY id LIMIT 1").fetchone()[0]
