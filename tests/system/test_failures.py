@@ -49,6 +49,7 @@ def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_unti
     db = system.db()
     try:
         assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
+        lost0, back0 = len(_events(db, "gcs_lost")), len(_events(db, "gcs_back"))  # a slow start may have held it once
         st.heartbeat = lambda: None  # the station goes quiet (it still listens)
         t_quiet = time.monotonic()
         assert _until(st, lambda: st.view.state == pr.State.HOLDING, 40), log_tail(comp)
@@ -71,7 +72,7 @@ def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_unti
     finally:
         st.close()
     assert comp.returncode in (0, 1), log_tail(comp)
-    assert len(_events(db, "gcs_lost")) == 1 and len(_events(db, "gcs_back")) == 1
+    assert len(_events(db, "gcs_lost")) == lost0 + 1 and len(_events(db, "gcs_back")) == back0 + 1
     assert any("station lost" in t for t in st.texts) and any("station back" in t for t in st.texts)
 
 
