@@ -27,9 +27,15 @@ not (0), with the features of `companion.filter.features` (the run-time code, so
 
 What makes the classes separable for most samples: slips stay on one hand and re-presses come
 within `repress_gap_max_s`, double presses repeat the key within `double_gap_max_s`, and
-deliberate follow-ups come later than both. What does not: an uncorrected slip looks like a clean
-press (about slip_rate * (1 - double_press_share) * (1 - repress_prob) of intended presses); it
-caps the reachable accuracy near 99 % with the defaults.
+deliberate follow-ups come later than both (followup_base_s + reaction_min_s), while quick
+combinations always cross hands. With the defaults these supports are disjoint, so every press
+except one kind is decided by `oracle_meant` below. What is not: an uncorrected slip has exactly
+the (key, next key, interval) of a clean press of that key, which is far more likely, so the best
+possible filter calls it meant. The reachable accuracy of any filter on a set of samples is
+therefore `Dataset.ceiling()` = 1 - the share of uncorrected slips: about
+slip_rate * (1 - double_press_share) * (1 - repress_prob) = 0.7 % of intended presses, 0.55 % of
+samples, i.e. a ceiling of about 99.45 % with the defaults. On 43 test samples that share is a
+draw: P(no uncorrected slip among 43) = 0.9945 ** 43 = 0.79, and with one the ceiling is 42/43.
 """
 from __future__ import annotations
 
@@ -102,6 +108,14 @@ class Dataset:
         """The samples at positions idx."""
         return Dataset(*(getattr(self, f)[idx] for f in ("X", "y", "key", "next_key", "interval_s", "kind")))
 
+    def ceiling(self) -> float:
+        """The best accuracy any filter can reach on these samples: 1 - share of uncorrected slips.
+
+        An uncorrected slip is indistinguishable from a clean press (module docstring); every
+        other press is decided by `oracle_meant`.
+        """
+        return float(1.0 - np.mean(self.kind == "uncorrected")) if len(self) else float("nan")
+
 
 def _kind(intended: Key, presses: list[Press]) -> list[str]:
     if len(presses) == 1:
@@ -168,14 +182,58 @@ class DataModel:
         return Dataset(X, y, key, next_key, interval, kind.astype(str))
 
 
+def oracle_meant(data: Dataset, config: DatasetConfig | None = None) -> np.ndarray:
+    """The Bayes-optimal decision under the data model, from (key, next key, interval) alone.
+
+    Not meant <=> the same key again within the double-press gap, or another key of the same
+    hand within the re-press gap; everything else (no next key, the other hand, later) is meant.
+    Its accuracy is `data.ceiling()`: it errs on exactly the uncorrected slips. Exact while the
+    supports are disjoint (the defaults: double_gap_max_s, repress_gap_max_s < followup_base_s +
+    reaction_min_s, and combinations cross hands).
+    """
+    op = (config or DatasetConfig()).operator
+    has_next = data.next_key != 0
+    same_key = has_next & (data.key == data.next_key)
+    left = np.isin(data.key, [int(k) for k in LEFT_HAND])
+    next_left = np.isin(data.next_key, [int(k) for k in LEFT_HAND])
+    same_hand_other = has_next & ~same_key & (left == next_left)
+    eps = 1e-9
+    double = same_key & (data.interval_s <= op.double_gap_max_s + eps)
+    slip = same_hand_other & (data.interval_s <= op.repress_gap_max_s + eps)
+    return ~(double | slip)
+
+
 def make_dataset(n: int = 288, random_state: int = 0, config: DatasetConfig | None = None) -> Dataset:
     """Convenience: `DataModel(config, random_state).sample(n)`."""
     return DataModel(config, random_state).sample(n)
 
 
-def split_indices(n: int, random_state: int = 0, fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Random train/val/test positions, 70/15/15 as in III.A (288 -> 202/43/43)."""
-    perm = np.random.default_rng(random_state).permutation(n)
+def split_indices(n: int, random_state: int = 0, fractions: tuple[float, float, float] = (0.7, 0.15, 0.15),
+                  stratify: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random train/val/test positions, 70/15/15 as in III.A (288 -> 202/43/43).
+
+    With `stratify` (one label per sample, e.g. y), every label is shared out over the three
+    splits in proportion to their sizes (within one sample), so that a 43-sample split holds
+    its share of the rarer class: the sizes are the same as without it.
+    """
+    rng = np.random.default_rng(random_state)
     n_train = int(round(fractions[0] * n))
     n_val = (n - n_train) // 2 if fractions[1] == fractions[2] else int(round(fractions[1] * n))
-    return perm[:n_train], perm[n_train:n_train + n_val], perm[n_train + n_val:]
+    sizes = np.array([n_train, n_val, n - n_train - n_val])
+    if stratify is None:
+        perm = rng.permutation(n)
+        return perm[:n_train], perm[n_train:n_train + n_val], perm[n_train + n_val:]
+    labels = np.asarray(stratify).reshape(-1)
+    if len(labels) != n:
+        raise ValueError(f"stratify needs one label per sample ({n}), got {len(labels)}")
+    # Shuffle, group by label, then deal the grouped order out to the splits in an evenly
+    # interleaved sequence with the exact sizes: each label's block gets its share of each split.
+    order = rng.permutation(n)
+    order = order[np.argsort(labels[order], kind="stable")]
+    split_of = np.empty(n, dtype=np.int64)
+    dealt = np.zeros(3)
+    for r in range(n):
+        j = int(np.argmax(sizes * (r + 1) / n - dealt))
+        split_of[r] = j
+        dealt[j] += 1
+    return tuple(np.sort(order[split_of == j]) for j in range(3))

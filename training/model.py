@@ -12,6 +12,12 @@
   Adam, mini-batches, at most `max_epochs` = 200 (III.A). Weight decay (L2) keeps the
   solution simple enough to generalise from 202 samples; the last epoch's weights are kept
   (selecting on a 43-sample validation split stopped too early: `fit(select_on="val")` does it).
+- Hyperparameters, compared on the validation splits only (seeds 1-20 of `lfc train`, 860
+  validation samples, 4 of them uncorrected slips no filter can get right; never on test or
+  fresh): weight decay 1e-2 (kept) made 11 validation errors, 3e-3 9, 1e-3 14, 0 15, 3e-2 21;
+  a cosine learning-rate schedule (`lr_schedule`) 13, learning rate 0.02 / 0.1 12 / 11, 30 / 200
+  SAE epochs 16 / 10, batches of 8 / 32 13 / 14, `label_smoothing` 0.1 / 0.2 9 / 12. No change
+  is clear of the noise (a few samples of 860), so the defaults stay.
 
 Like a scikit-learn estimator: parameters in `__init__`, learned state ends in `_`, `fit` then
 `predict`; seeded by `random_state`, single-threaded, deterministic.
@@ -77,14 +83,23 @@ def fit_pca(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return mean, vt, np.full(len(vt), 1.0 / std0)
 
 
+LR_SCHEDULES = ("constant", "cosine")
+"""Fine-tuning learning rate per epoch: constant, or cosine-annealed from learning_rate to 0."""
+
+
 class SAEFilterClassifier:
     """The paper's correction filter as an estimator: fit(X, y) on [N, 13] features, y 1 = meant."""
 
     def __init__(self, hidden: tuple[int, ...] = (5, 4, 3), pretrain: bool = True, pretrain_epochs: int = 100,
                  max_epochs: int = 200, learning_rate: float = 0.05, pretrain_learning_rate: float = 0.01,
-                 batch_size: int = 16, weight_decay: float = 1e-2, random_state: int = 0) -> None:
+                 batch_size: int = 16, weight_decay: float = 1e-2, lr_schedule: str = "constant",
+                 label_smoothing: float = 0.0, random_state: int = 0) -> None:
         if max_epochs > 200:
             raise ValueError(f"max_epochs must be <= 200 (paper III.A), got {max_epochs}")
+        if not 0.0 <= label_smoothing < 0.5:
+            raise ValueError(f"label_smoothing must be in [0, 0.5), got {label_smoothing!r}")
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
         self.hidden = tuple(hidden)
         self.pretrain = pretrain
         self.pretrain_epochs = pretrain_epochs
@@ -93,6 +108,8 @@ class SAEFilterClassifier:
         self.pretrain_learning_rate = pretrain_learning_rate
         self.batch_size = batch_size
         self.weight_decay = weight_decay
+        self.lr_schedule = lr_schedule
+        self.label_smoothing = label_smoothing
         self.random_state = random_state
 
     # -- fitting -----------------------------------------------------------------------------
@@ -143,16 +160,23 @@ class SAEFilterClassifier:
                 z = self.net_.preprocess(xt)
             self.pretrain_history_ = self._pretrain(z, gen)
         opt = torch.optim.Adam(self.net_.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)
+        sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=self.max_epochs)
+                 if self.lr_schedule == "cosine" else None)
         bce = nn.functional.binary_cross_entropy_with_logits
         self.history_ = {"train": [], **{k: [] for k in evals}}
         self.mse_history_ = {"train": [], **{k: [] for k in evals}}
         best, best_state, self.best_epoch_ = np.inf, None, 0
+        # Fine-tuning targets 0/1 pulled towards 1/2 by label_smoothing: a few training labels are
+        # unlearnable (uncorrected slips, training/dataset.py), and smoothing bounds their pull.
+        yt_fit = yt * (1.0 - self.label_smoothing) + 0.5 * self.label_smoothing
         for epoch in range(1, self.max_epochs + 1):
             self.net_.train()
             for idx in self._batches(len(xt), gen):
                 opt.zero_grad()
-                bce(self.net_.logits(xt[idx]), yt[idx]).backward()
+                bce(self.net_.logits(xt[idx]), yt_fit[idx]).backward()
                 opt.step()
+            if sched is not None:
+                sched.step()
             self.net_.eval()
             with torch.no_grad():
                 for name, (a, b) in {"train": (xt, yt), **evals}.items():

@@ -32,13 +32,14 @@ def train_filter(seed: int = 0, n: int = 288, out: str | Path | None = None, png
     streams = seed_streams(seed)
     config = config or DatasetConfig()
     data = DataModel(config, streams["data"]).sample(n)
-    idx = dict(zip(("train", "val", "test"), split_indices(n, streams["split"])))
+    idx = dict(zip(("train", "val", "test"), split_indices(n, streams["split"], stratify=data.y)))
     parts = {k: data.subset(v) for k, v in idx.items()}
     fresh = DataModel(config, streams["fresh"]).sample(n_fresh)
     clf = classifier or SAEFilterClassifier(random_state=streams["net"])
     clf.fit(parts["train"].X, parts["train"].y, {k: (parts[k].X, parts[k].y) for k in ("val", "test")})
-    result: dict = {k: split_metrics(p.y, clf.predict_proba(p.X)) for k, p in parts.items()}
-    result["fresh"] = split_metrics(fresh.y, clf.predict_proba(fresh.X))
+    result: dict = {k: split_metrics(p.y, clf.predict_proba(p.X)) for k, p in {**parts, "fresh": fresh}.items()}
+    for k, p in {**parts, "fresh": fresh}.items():
+        result[k]["ceiling"] = p.ceiling()  # the best any filter can do here: training/dataset.py
     tau = fit_threshold(parts["train"].interval_s, parts["train"].y)
     result["threshold_baseline"] = {
         "threshold_s": tau,
@@ -89,11 +90,11 @@ def plot_learning_curve(clf: SAEFilterClassifier, path: str | Path) -> Path:
 
 def format_table(result: dict) -> str:
     """A human-readable Table 3."""
-    lines = [f"{'split':<8}{'n':>7}{'MSE':>9}{'R':>8}{'acc':>8}{'P(not)':>8}{'R(not)':>8}"]
+    lines = [f"{'split':<8}{'n':>7}{'MSE':>9}{'R':>8}{'acc':>8}{'P(not)':>8}{'R(not)':>8}{'ceiling':>9}"]
     for k in ("train", "val", "test", "fresh"):
         m = result[k]
         lines.append(f"{k:<8}{m['n']:>7}{m['mse']:>9.4f}{m['r']:>8.4f}{m['accuracy']:>8.4f}"
-                     f"{m['precision_not_meant']:>8.3f}{m['recall_not_meant']:>8.3f}")
+                     f"{m['precision_not_meant']:>8.3f}{m['recall_not_meant']:>8.3f}{m['ceiling']:>9.4f}")
     tb = result["threshold_baseline"]
     lines.append(f"threshold baseline (interval < {tb['threshold_s']:.3f} s -> not meant): "
                  f"test {tb['accuracy']:.4f}, fresh {tb['fresh_accuracy']:.4f}")

@@ -7,7 +7,7 @@ import pytest
 from companion.filter import features
 from companion.keys import Key
 from companion.slips import OperatorModel, same_hand
-from training.dataset import DataModel, DatasetConfig, make_dataset, split_indices
+from training.dataset import DataModel, DatasetConfig, make_dataset, oracle_meant, split_indices
 
 N = 30_000
 
@@ -23,6 +23,30 @@ def test_that_the_default_size_and_split_are_the_papers() -> None:
     assert [len(i) for i in split_indices(288)] == [202, 43, 43]
     tr, va, te = split_indices(288, 5)
     assert len(set(tr) | set(va) | set(te)) == 288
+
+
+def test_that_a_stratified_split_keeps_the_sizes_and_shares_each_label_out() -> None:
+    y = make_dataset(288, 2).y
+    tr, va, te = split_indices(288, 5, stratify=y)
+    assert [len(i) for i in (tr, va, te)] == [202, 43, 43]
+    assert sorted(np.concatenate([tr, va, te])) == list(range(288))
+    for part, frac in ((tr, 0.7), (va, 0.15), (te, 0.15)):
+        assert abs((y[part] == 0).sum() - frac * (y == 0).sum()) <= 1
+    assert [len(i) for i in split_indices(80, 1, stratify=make_dataset(80, 1).y)] == [56, 12, 12]
+    a, b = split_indices(288, 5, stratify=y), split_indices(288, 5, stratify=y)
+    assert all(np.array_equal(p, q) for p, q in zip(a, b))
+    with pytest.raises(ValueError):
+        split_indices(288, 5, stratify=y[:10])
+
+
+def test_that_only_uncorrected_slips_are_ambiguous_and_set_the_ceiling(big) -> None:
+    meant = oracle_meant(big)
+    wrong = meant != (big.y == 1)
+    assert set(big.kind[wrong]) == {"uncorrected"} and wrong.sum() == (big.kind == "uncorrected").sum()
+    assert np.mean(~wrong) == pytest.approx(big.ceiling())
+    op = OperatorModel()
+    q = op.slip_rate * (1 - op.double_press_share) * (1 - op.repress_prob)
+    assert 0.99 < big.ceiling() < 1 - 0.5 * q
 
 
 def test_that_features_are_the_runtime_features(big) -> None:

@@ -44,6 +44,16 @@ def test_that_the_network_learns_with_and_without_pretraining(data, pretrain: bo
         assert clf.pretrain_history_ == []
 
 
+def test_that_a_cosine_schedule_anneals_the_learning_rate_and_unknown_ones_are_refused(data) -> None:
+    tr, _, _ = data
+    clf = SAEFilterClassifier(pretrain_epochs=5, max_epochs=40, lr_schedule="cosine", random_state=0).fit(tr.X, tr.y)
+    assert clf.history_["train"][-1] < 0.5 * clf.history_["train"][0]
+    with pytest.raises(ValueError):
+        SAEFilterClassifier(lr_schedule="step")
+    with pytest.raises(ValueError):
+        SAEFilterClassifier(label_smoothing=0.5)
+
+
 def test_that_the_architecture_is_13_5_4_3_1(data) -> None:
     clf = SAEFilterClassifier(pretrain=False, max_epochs=1).fit(data[0].X, data[0].y)
     shapes = [tuple(layer.weight.shape) for layer in [*clf.net_.hidden, clf.net_.out]]
@@ -64,6 +74,7 @@ def test_that_the_same_seed_gives_the_same_metrics() -> None:
     b = train_filter(seed=3, n=80, n_fresh=200, classifier=SAEFilterClassifier(pretrain_epochs=5, max_epochs=10, random_state=3))
     assert a == b
     assert [a[k]["n"] for k in ("train", "val", "test", "fresh")] == [56, 12, 12, 200]
+    assert all(0.9 < a[k]["ceiling"] <= 1.0 for k in ("train", "val", "test", "fresh"))
 
 
 def test_that_onnx_and_torch_agree_and_the_file_loads(data, tmp_path: Path) -> None:
