@@ -103,7 +103,7 @@ def test_that_a_planner_exception_keeps_the_flown_plan_journals_the_cuts_and_tel
         raise PlannerError("qp_failed: primal infeasible")
 
     session.update = update_that_fails_in_the_replan
-    daemon.decide(1)
+    daemon.update.decide(1)
     assert session.plan is flown
     assert any(t.startswith("planner failed, keeping plan") for t in _texts(station))
     store = daemon.store
@@ -132,7 +132,7 @@ def test_that_an_unflyable_new_plan_is_replaced_by_the_flown_one(daemon_and_stat
         return [], UpdateTiming(0.0, 0.0, 0.0)
 
     session.update = update
-    daemon.decide(1)
+    daemon.update.decide(1)
     assert session.plan is flown
     assert any(t.startswith("planner failed") for t in _texts(station))
     assert daemon.stats["planner_failures"] == 1
@@ -148,7 +148,7 @@ def test_that_a_failing_replan_on_undo_keeps_the_plan(daemon_and_station):
         raise PlannerError("no finite plan")
 
     daemon.session.planner.solve = solve
-    daemon.relearn()
+    daemon.update.relearn()
     assert daemon.session.plan is flown
     assert any("planner failed" in t for t in _texts(station))
 
@@ -159,7 +159,7 @@ def test_that_the_way_to_the_start_after_a_handshake_is_clear_of_the_gate_frames
     from companion.offboard import min_jerk_path, path_clear_of_frames
 
     daemon, _ = daemon_and_station
-    waypoints, speed = daemon._to_start(here)
+    waypoints, speed = daemon.loop._to_start(here)
     ref = min_jerk_path(waypoints, 0.0, speed)
     samples = np.array([ref.sample(t).pos_enu_m for t in np.arange(0.0, ref.end_s + 0.05, 0.05)])
     assert np.allclose(samples[-1], daemon.scenario.start_pos_enu_m)

@@ -1,0 +1,313 @@
+"""The teaching loop (paper Fig. 1): fly the plan of theta_k, take the human's corrections while it
+flies, decide them after the flight (companion.update), return to the start clear of the gates,
+fly again, until the operator finishes or aborts, a flight passes the gate check, or
+--max-flights is reached; then return and land.
+
+PX4 offboard as the vehicle expects it: stream first, then OFFBOARD, then arm. Failure handling
+(DESIGN.md, "Bad input and faults"): a lost station holds at the start before the next flight; a
+lost or rebooted vehicle stops the stream, ends the flight cut short "interrupted" and decides
+its presses, waits for telemetry and re-handshakes. Runs on the main thread; it reads the
+vehicle's snapshots and the controls queue, and replaces the press window whole.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+
+import numpy as np
+
+from companion import protocol as pr
+from companion.announce import SEV_INFO, SEV_NOTICE, SEV_WARNING, Announcer
+from companion.corrections import GCS_LOST_S, FlightWindow, StationInput
+from companion.link import mavlink
+from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return_waypoints, RETURN_SPEED_M_S,
+                                TAKEOFF_SPEED_M_S)
+from companion.store import Store
+from companion.update import Update
+from companion.vehicle import OFFBOARD_CUSTOM_MODE, Vehicle, VehicleLost
+
+FLIGHT_LEAD_S = 0.3  # vehicle time between announcing a flight and its start
+PRESS_GRACE_S = 0.6  # vehicle time after a flight's end during which its presses are still taken
+PRESS_GRACE_WALL_S = 0.3  # ... and at least this much wall time
+STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (PX4: ~1 s)
+SETTLE_TOL_M = 0.5
+
+
+class SessionEnded(Exception):
+    """Abort / finish requested while waiting."""
+
+    def __init__(self, action: pr.Action) -> None:
+        super().__init__(action.name)
+        self.action = action
+
+
+class TeachingLoop:
+    """Flights, their decisions and the failure handling, from the journal's state to landing."""
+
+    def __init__(self, args, scenario, session, store: Store, vehicle: Vehicle, streamer: Streamer,
+                 announcer: Announcer, station: StationInput, controls: queue.Queue, update: Update,
+                 stop: threading.Event) -> None:
+        self.args = args
+        self.scenario = scenario
+        self.session = session
+        self.store = store
+        self.vehicle = vehicle
+        self.streamer = streamer
+        self.announcer = announcer
+        self.station = station
+        self.controls = controls  # ControlRequest from the station thread
+        self.update = update
+        self.stop = stop
+        self.success = False
+        self.finish_requested = False
+        self.relearn_requested = False
+        self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
+
+    def run(self) -> int:
+        """The session: resume, wait for start, teach, return and land; the exit code."""
+        out = self.announcer
+        try:
+            k = self.update.resume()
+            out.publish_theta()
+            while not self.station.started:
+                if self.stop.wait(0.1):
+                    return 0
+                self._drain_idle_controls()
+            aborted = self._teach(k)
+            if not aborted:
+                self.fly_return_safely()
+            self.land()
+        except SessionEnded:
+            pass
+        finally:
+            out.set_state(pr.State.DONE)
+            self.store.event("done", f"success={self.success}")
+            out.say(SEV_INFO, f"lfc: done, success={int(self.success)}")
+        if self.args.exit_on_done:
+            time.sleep(0.3)
+            return 0 if self.success else 1
+        self.stop.wait()
+        return 0
+
+    def _drain_idle_controls(self) -> None:
+        try:
+            self._poll_controls(False)
+        except SessionEnded:
+            raise
+
+    def fly_return_safely(self) -> None:
+        """The way back to the start, unless the vehicle is lost."""
+        try:
+            self.fly_return()
+        except VehicleLost:
+            pass
+
+    def _teach(self, k: int) -> bool:
+        """Flights until success, finish, max flights; True if aborted (land where it is)."""
+        while True:
+            try:
+                if not self._at_start_ready():
+                    self.handshake()
+                while not self.stop.is_set():
+                    if self.finish_requested or k > self.args.max_flights:  # after a flight cut short
+                        return False
+                    if self.relearn_requested:
+                        self.relearn_requested = False
+                        self.update.relearn()
+                    if not self.station.alive() and not self.args.no_gcs_required:
+                        self.hold_for_station()
+                    _, chk = self.fly_flight(k)
+                    plan_chk = self.session.check(self.session.plan)
+                    self.success = chk.success if self.args.success == "flown" else plan_chk.success
+                    if self.success:  # its presses are journaled but no longer taught
+                        self.store.decide_flight(k, [(p.seq, "ignored", None, None, None)
+                                                     for p in self.store.presses(flight=k)], [],
+                                                 self.session.plan.theta)
+                        self.announcer.say(SEV_NOTICE, f"success on flight {k}")
+                        return False
+                    self.update.decide(k)
+                    if self.finish_requested or k >= self.args.max_flights:
+                        return False
+                    k += 1
+                    self.fly_return()
+            except VehicleLost as err:
+                k = self.on_vehicle_lost(err, k)
+            except SessionEnded as end:
+                if end.action == pr.Action.ABORT:
+                    return True
+                raise
+
+    def hold_for_station(self) -> None:
+        """Ground station lost (the flight before is finished): hold at the start until it is back."""
+        self.announcer.set_state(pr.State.HOLDING)
+        self.announcer.say(SEV_WARNING, "station lost: holding at the start")
+        self.store.event("gcs_lost", f"no station heartbeat for {GCS_LOST_S:g} s, holding before flight "
+                                     f"{self.announcer.flight_k + 1}")
+        while not self.wait_vehicle(0.0, cond=self.station.alive, timeout_wall_s=60.0):
+            pass
+        self.store.event("gcs_back", "station heartbeat again")
+        self.announcer.say(SEV_NOTICE, "station back")
+
+    def on_vehicle_lost(self, err: VehicleLost, k: int) -> int:
+        """Vehicle link lost: stop streaming; a flight cut short is ended "interrupted" and its
+        presses decided (as on a resume); wait for telemetry, then the caller re-handshakes.
+        Returns the next flight."""
+        self.announcer.say(SEV_WARNING, f"vehicle lost: {err}"[:50])
+        self.store.event("vehicle_lost", str(err))
+        self.streamer.set_reference(None)
+        with self.station.press_lock:
+            self.station.window = FlightWindow(k, 0, 0.0, False)
+        if self.open_flight is not None:
+            cut_short, self.open_flight = self.open_flight, None
+            self.store.end_flight(cut_short, "interrupted", None, None, None, False)
+            self.update.decide(cut_short)
+            k = cut_short + 1
+        while not self.vehicle.alive():
+            if self.stop.wait(0.2):
+                raise SessionEnded(pr.Action.ABORT)
+            self._poll_controls(False)
+        self.vehicle.flown.clear()
+        self.vehicle.rebooted = False
+        self.store.event("vehicle_back", "telemetry again: re-handshake")
+        self.announcer.say(SEV_NOTICE, "vehicle back: re-handshake")
+        return k
+
+    def _at_start_ready(self) -> bool:
+        vs = self.vehicle.status
+        return bool(vs and vs.armed and vs.custom_mode == OFFBOARD_CUSTOM_MODE and self.streamer.reference is not None
+                    and self.vehicle.alive())
+
+    # ------------------------------------------------------------------ waiting
+    def _poll_controls(self, during_flight: bool) -> None:
+        """Apply queued controls; abort raises at once, finish is remembered (ends after this flight)."""
+        while True:
+            try:
+                req = self.controls.get_nowait()
+            except queue.Empty:
+                return
+            if req.action == pr.Action.ABORT:
+                raise SessionEnded(pr.Action.ABORT)
+            if req.action == pr.Action.FINISH:
+                self.finish_requested = True
+            elif req.action in (pr.Action.UNDO, pr.Action.RESET):
+                self.relearn_requested = True
+
+    def wait_vehicle(self, until_s: float, wall_min_s: float = 0.0, cond=None, timeout_wall_s: float = 120.0) -> bool:
+        """Wait until vehicle time >= until_s (and cond()), handling controls; False on timeout."""
+        wall0 = time.monotonic()
+        while True:
+            if self.stop.is_set():
+                raise SessionEnded(pr.Action.ABORT)
+            self._poll_controls(True)
+            now = time.monotonic()
+            if (self.vehicle.time_s() >= until_s and now - wall0 >= wall_min_s
+                    and (cond is None or cond())):
+                return True
+            if now - wall0 > timeout_wall_s:
+                return False
+            time.sleep(0.005)
+
+    def near(self, pos, tol_m: float = SETTLE_TOL_M) -> bool:
+        """The vehicle within tol_m of `pos` and nearly still."""
+        s = self.vehicle.snapshot
+        return s is not None and math.dist(s.pos_enu_m, tuple(pos)) < tol_m and math.hypot(*s.vel_enu_m_s) < 0.5
+
+    # ------------------------------------------------------------------ flying
+    def handshake(self) -> None:
+        """PX4 offboard: stream first, then OFFBOARD, then arm; take off to the start point."""
+        self.announcer.set_state(pr.State.STARTING)
+        while not self.vehicle.alive():
+            if self.stop.wait(0.1):
+                raise SessionEnded(pr.Action.ABORT)
+        here = self.vehicle.snapshot.pos_enu_m
+        self.streamer.set_reference(hold(here))
+        t = self.vehicle.time_s()
+        self.wait_vehicle(t + STREAM_WARMUP_S)
+        vs = self.vehicle.status
+        if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:
+            result = self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, 1 | (128 if vs and vs.armed else 0), 6, 0)
+            if result != pr.ACCEPTED:
+                raise VehicleLost(f"OFFBOARD refused (result {result})")
+        if not (self.vehicle.status and self.vehicle.status.armed):
+            result = self.vehicle.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if result != pr.ACCEPTED:
+                raise VehicleLost(f"arming refused (result {result})")
+        start = self.scenario.start_pos_enu_m
+        waypoints, speed = self._to_start(self.vehicle.snapshot.pos_enu_m)
+        ref = min_jerk_path(waypoints, self.vehicle.time_s() + 0.1, speed, label="takeoff")
+        self.streamer.set_reference(ref)
+        self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
+        self.store.event("handshake", "offboard, armed, at start")
+
+    def _to_start(self, here) -> tuple[list, float]:
+        """Waypoints and speed from `here` to the start: up to the start's height, then straight
+        in if that is close, else the way back clear of the gate frames (after a re-handshake
+        the vehicle may be anywhere)."""
+        start = np.asarray(self.scenario.start_pos_enu_m, dtype=float)
+        up = np.array([here[0], here[1], max(here[2], start[2])])
+        if np.linalg.norm(up - start) < 1.0:
+            return [np.asarray(here, dtype=float), up, start], TAKEOFF_SPEED_M_S
+        return [np.asarray(here, dtype=float)] + return_waypoints(self.scenario, up), RETURN_SPEED_M_S
+
+    def fly_return(self) -> None:
+        """Back to the start, clear of the gate frames."""
+        self.announcer.set_state(pr.State.RETURNING)
+        start = self.scenario.start_pos_enu_m
+        if self.near(start, 1.0):
+            ref = min_jerk_path([self.vehicle.snapshot.pos_enu_m, start], self.vehicle.time_s() + 0.05,
+                                RETURN_SPEED_M_S)
+        else:
+            ref = min_jerk_path(return_waypoints(self.scenario, self.vehicle.snapshot.pos_enu_m),
+                                self.vehicle.time_s() + 0.05, RETURN_SPEED_M_S, label="return")
+        self.streamer.set_reference(ref)
+        self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
+
+    def fly_flight(self, k: int) -> tuple[np.ndarray, object]:
+        """Fly the plan of theta_k; returns the flown positions during the flight and its gate check."""
+        out = self.announcer
+        plan = self.session.plan
+        learner = self.session.learner
+        self.store.begin_flight(k, plan.theta, learner.volume, len(learner.cuts), plan.status, plan.ok, plan.x, plan.u)
+        self.open_flight = k
+        t0_s = self.vehicle.time_s() + FLIGHT_LEAD_S
+        t0_ms = int(round(t0_s * 1e3))
+        ref = Reference(plan.x[:, 0:3], plan.x[:, 3:6], self.scenario.dt_s, t0_ms * 1e-3, label=f"flight {k}")
+        self.store.set_flight_start(k, t0_ms)
+        out.flight_k, out.t0_boot_ms = k, t0_ms
+        self.station.window = FlightWindow(k, t0_ms, out.flight_duration_s, True)
+        self.streamer.set_reference(ref)
+        out.state = None  # force the announcement
+        out.set_state(pr.State.FLYING)
+        end_s = ref.end_s
+        self.wait_vehicle(end_s + PRESS_GRACE_S, wall_min_s=0.0)
+        wall_end = time.monotonic()
+        while time.monotonic() - wall_end < PRESS_GRACE_WALL_S:
+            self._poll_controls(True)
+            time.sleep(0.01)
+        with self.station.press_lock:
+            self.station.window = FlightWindow(k, t0_ms, out.flight_duration_s, False)
+        flown = np.array([p for t, p in list(self.vehicle.flown) if t0_ms <= t <= end_s * 1e3 + 1e-6], dtype=float)
+        chk = self.scenario.check(flown) if len(flown) >= 2 else self.scenario.check(np.zeros((0, 3)))
+        self.store.end_flight(k, "flown", flown, chk.gates_passed, chk.landing_error_m, chk.success)
+        self.open_flight = None
+        out.say(SEV_INFO, f"flight {k}: gates {''.join('Y' if g else 'n' for g in chk.gates_passed)} "
+                          f"land {chk.landing_error_m:.2f} m")
+        return flown, chk
+
+    def land(self) -> None:
+        """MAV_CMD_NAV_LAND where the vehicle is; wait until it reports landed."""
+        self.announcer.set_state(pr.State.LANDING)
+        result = self.vehicle.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"),
+                                      float("nan"))
+        if result == pr.ACCEPTED:
+            self.streamer.set_reference(None)
+            try:
+                self.wait_vehicle(0.0, cond=lambda: (self.vehicle.status is not None
+                                                     and self.vehicle.status.landed_state == 1),
+                                  timeout_wall_s=60.0)
+            except (VehicleLost, SessionEnded):
+                pass
+        else:
+            self.announcer.say(SEV_WARNING, f"land refused ({result})")

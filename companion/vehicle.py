@@ -1,0 +1,124 @@
+"""The vehicle as the companion sees it: telemetry in, commands out (MAVSDK's `telemetry` and
+`action`, over a companion.link Endpoint).
+
+The vehicle-rx thread (`Vehicle.rx_loop`) forwards every message to the station, keeps the last
+position and status as immutable snapshots (replaced whole), records the flown positions and
+wakes the setpoint streamer; the main thread reads the snapshots and sends commands.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+from companion import protocol as pr
+from companion.link import Endpoint, mavlink
+from companion.offboard import Streamer, VehicleSnapshot, ned_to_enu
+
+VEHICLE_SYS_ID = 1
+VEHICLE_COMP_ID = 1
+VEHICLE_LOST_S = 2.0  # wall: no telemetry for this long -> vehicle link lost
+REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it rebooted
+OFFBOARD_CUSTOM_MODE = 6 << 16
+
+
+class VehicleLost(RuntimeError):
+    """The vehicle link went quiet."""
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the vehicle's HEARTBEAT and EXTENDED_SYS_STATE last said (replaced whole):
+    armed, PX4 custom_mode, MAV_LANDED_STATE, and the companion's monotonic time of the heartbeat."""
+
+    armed: bool
+    custom_mode: int
+    landed_state: int
+    wall_s: float
+
+
+class Vehicle:
+    """The vehicle link's receive side (snapshots, status, flown positions, acks) and its commands."""
+
+    def __init__(self, link: Endpoint, gcs: Endpoint, streamer: Streamer, counters: collections.Counter) -> None:
+        self.link = link
+        self.gcs = gcs  # everything from the vehicle is forwarded to the station
+        self.streamer = streamer
+        self.counters = counters  # what was dropped, by reason (shared with the daemon)
+        self.acks: queue.Queue = queue.Queue(maxsize=64)
+        self.flown: collections.deque = collections.deque(maxlen=4000)  # (t_boot_ms, pos_enu)
+        self.snapshot: VehicleSnapshot | None = None
+        self.status: VehicleStatus | None = None
+        self.rebooted = False
+
+    def rx_loop(self, stop: threading.Event) -> None:
+        """The vehicle-rx thread: telemetry in, forwarded to the station, wakes the streamer."""
+        while not stop.is_set():
+            for msg in self.link.receive(0.1):
+                if msg.get_srcSystem() != VEHICLE_SYS_ID:
+                    self.counters["vehicle_wrong_system"] += 1
+                    continue
+                self.gcs.forward(msg.get_msgbuf())
+                kind = msg.get_msgId()
+                if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                    vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+                    if not all(math.isfinite(v) and abs(v) < 1e5 for v in vals):
+                        self.counters["vehicle_bad_position"] += 1
+                        continue
+                    snap = VehicleSnapshot(int(msg.time_boot_ms), tuple(ned_to_enu(vals[:3])),
+                                           tuple(ned_to_enu(vals[3:])), time.monotonic())
+                    old = self.snapshot
+                    if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
+                        self.rebooted = True  # a new clock: the main thread re-handshakes
+                        self.flown.clear()
+                    self.snapshot = snap
+                    self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
+                    self.streamer.tick(snap)
+                elif kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT and msg.get_srcComponent() == VEHICLE_COMP_ID:
+                    old = self.status
+                    self.status = VehicleStatus(bool(msg.base_mode & 128), int(msg.custom_mode),
+                                                old.landed_state if old else 0, time.monotonic())
+                elif kind == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE and self.status is not None:
+                    v = self.status
+                    self.status = VehicleStatus(v.armed, v.custom_mode, int(msg.landed_state), v.wall_s)
+                elif kind == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and msg.target_component == pr.COMPANION_COMP_ID:
+                    try:
+                        self.acks.put_nowait(msg)
+                    except queue.Full:
+                        pass
+
+    def alive(self) -> bool:
+        """Telemetry within the last VEHICLE_LOST_S."""
+        s = self.snapshot
+        return s is not None and time.monotonic() - s.wall_s < VEHICLE_LOST_S
+
+    def time_s(self) -> float:
+        """The vehicle's clock (s since its boot); raises VehicleLost when quiet or rebooted."""
+        s = self.snapshot
+        if s is None or time.monotonic() - s.wall_s > VEHICLE_LOST_S:
+            raise VehicleLost("no telemetry from the vehicle")
+        if self.rebooted:
+            self.rebooted = False
+            raise VehicleLost("the vehicle rebooted")
+        return s.t_boot_ms * 1e-3
+
+    def command(self, command: int, *params: float, timeout_s: float = 1.0, tries: int = 5) -> int:
+        """COMMAND_LONG to the vehicle; its COMMAND_ACK result (retries like MAVSDK); -1 on no answer."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(tries):
+            while not self.acks.empty():
+                self.acks.get_nowait()
+            self.link.send(mavlink.MAVLink_command_long_message(VEHICLE_SYS_ID, VEHICLE_COMP_ID, command,
+                                                                attempt, *p))
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                try:
+                    ack = self.acks.get(timeout=0.05)
+                except queue.Empty:
+                    continue
+                if ack.command == command:
+                    return int(ack.result)
+        return -1
