@@ -191,7 +191,8 @@ def rounds_table(results: list[dict], slips) -> dict:
             on_mean, off_mean = cell["on"]["mean"], cell["off"]["mean"]
             cell["reduction"] = _rounded(1 - on_mean / off_mean) if on_mean and off_mean else None
             on_med, off_med = cell["on"]["median_capped"], cell["off"]["median_capped"]
-            cell["reduction_median_capped"] = _rounded(1 - on_med / off_med) if on_med and off_med else None
+            learnt = cell["on"]["successes"] or cell["off"]["successes"]
+            cell["reduction_median_capped"] = _rounded(1 - on_med / off_med) if learnt and on_med and off_med else None
             table[cost][str(slip)] = cell
     return table
 
