@@ -100,6 +100,13 @@ class PlanResult:
         return self.x[:, IDX_R]
 
 
+def _lower_cost(plan: PlanResult, cold: PlanResult) -> PlanResult:
+    """The cold-restarted plan where it converged to a lower cost, or the first is not finite."""
+    if cold.ok and (cold.cost < plan.cost or not math.isfinite(plan.cost)) or not math.isfinite(plan.cost):
+        return cold
+    return plan
+
+
 class Planner:
     """Set up once per (scenario, cost family); `solve(theta)` warm-starts from the last plan."""
 
@@ -116,6 +123,7 @@ class Planner:
         x0[6:10] = scenario.start_quat_wxyz
         self.x0 = x0
         self.last: PlanResult | None = None
+        self.fallback_u: np.ndarray | None = None  # a further first guess (the session's first plan)
         self._build_structure()
         self._solver: osqp.OSQP | None = None
         self._gains: np.ndarray | None = None  # LQR gains of the line-search rollout, reused across solves
@@ -287,7 +295,10 @@ class Planner:
         """Plan for theta; warm-starts from `u_init`, else the last plan, else hover.
 
         If the warm-started SQP does not converge, a second solve from hover is tried
-        (settings.cold_restart) and the plan with the lower cost is kept."""
+        (settings.cold_restart) and the plan with the lower cost is kept; if that has not
+        converged either, a third from `fallback_u` (when set), kept if it converges or costs
+        less: many theta have several local optima (hovering at the start, stopping short),
+        and a warm start can sit in the wrong basin."""
         t_start = time.perf_counter()
         theta = self.family.check_theta(theta)
         warm = None
@@ -297,9 +308,13 @@ class Planner:
             u_init = self.initial_guess()
         plan = self._sqp(theta, u_init, warm)
         if not plan.ok and self.settings.cold_restart:
-            cold = self._sqp(theta, self.initial_guess())
-            if cold.ok and (cold.cost < plan.cost or not math.isfinite(plan.cost)) or not np.isfinite(plan.cost):
-                plan = cold
+            plan = _lower_cost(plan, self._sqp(theta, self.initial_guess()))
+        if not plan.ok and self.fallback_u is not None:
+            alt = self._sqp(theta, self.fallback_u)
+            if not alt.ok and self.settings.cold_restart:  # from hover again: the LQR gains it reuses have moved on
+                alt = _lower_cost(alt, self._sqp(theta, self.initial_guess()))
+            if alt.ok or alt.cost < plan.cost:
+                plan = alt
         plan = replace(plan, solve_ms=1e3 * (time.perf_counter() - t_start))
         if not (np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and math.isfinite(plan.cost)):
             if self.last is None:

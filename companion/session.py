@@ -53,23 +53,9 @@ class TeachingSession:
         self.combine_cuts = combine_cuts
         self.cut_through_theta = cut_through_theta
         self.plan: PlanResult = self.planner.solve(self.learner.theta)
-        # The first plan (theta_0, Omega_0's centre) flies from start to target: a second
-        # first guess whenever warm-starting from the last plan does not converge.
-        self._reference_u = self.plan.u.copy() if self.plan.ok else None
-
-    def replan(self) -> PlanResult:
-        """Plan for theta_k, warm-started from the last plan; if that does not converge,
-        also from the first plan (many theta have several local optima, e.g. hovering at
-        the start or stopping short, and a warm start can sit in the wrong basin), keeping
-        the converged plan of lower cost."""
-        theta = self.learner.theta
-        plan = self.planner.solve(theta)
-        if plan.ok or self._reference_u is None:
-            return plan
-        alt = self.planner.solve(theta, u_init=self._reference_u)
-        best = alt if (alt.ok and (not plan.ok or alt.cost < plan.cost)) or alt.cost < plan.cost else plan
-        self.planner.last = best
-        return best
+        # The first plan (theta_0, Omega_0's centre) flies from start to target: the
+        # planner's further first guess whenever a warm start does not converge.
+        self.planner.fallback_u = self.plan.u.copy() if self.plan.ok else None
 
     @property
     def theta(self) -> np.ndarray:
@@ -108,7 +94,7 @@ class TeachingSession:
         t1 = time.perf_counter()
         outcomes = skipped + self.learner.add_cuts(cuts)
         t2 = time.perf_counter()
-        self.plan = self.replan()
+        self.plan = self.planner.solve(self.learner.theta)
         t3 = time.perf_counter()
         return outcomes, UpdateTiming(1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2))
 

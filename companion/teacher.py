@@ -15,7 +15,7 @@ offline loop (samples of the plan) and, later, live telemetry on the ground-stat
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,7 +54,6 @@ class SimulatedOperator:
         self.model = model or OperatorModel()
         self.policy = policy or TeachingPolicy()
         self.rng = np.random.default_rng(seed)
-        self.flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
         self._gates = sorted(scenario.gates, key=lambda g: g.x_slab_m[0])
         self._landing_memory: Key | None = None  # the landing key the last flight called for
         self.start_flight()
@@ -144,8 +143,8 @@ class SimulatedOperator:
             return Key.A
         return None
 
-    def _landing_key(self, predicted: np.ndarray) -> Key | None:
-        err = self.scenario.target_pos_enu_m - predicted
+    def _landing_key(self, landed: np.ndarray) -> Key | None:
+        err = self.scenario.target_pos_enu_m - landed
         m = self.policy.landing_margin_m
         axis = int(np.argmax(np.abs(err)))
         if abs(err[axis]) <= m:

@@ -107,7 +107,7 @@ class Update:
         """Re-plan for theta_k (undo, reset, resume); on a planner failure keep the plan and say so."""
         before = self.session.plan
         try:
-            plan = self.session.replan()
+            plan = self.session.planner.solve(self.session.theta)
         except _planner_failures() as err:
             self.planner_failed(f"{type(err).__name__}: {err}")
             return

@@ -31,13 +31,14 @@ import shutil
 import socket
 import struct
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+
+from lfc.demo import child_env, free_udp_port, lfc_command, stop
 
 SETPOINT_MSG_ID = 84  # SET_POSITION_TARGET_LOCAL_NED
 TAP_COMPONENT = 155  # MAV_COMP_ID_LOG: a logger listening on the vehicle's network
@@ -154,30 +155,15 @@ def memory_mb(pid: int) -> tuple[float, float]:
     return out["VmRSS"], out["VmHWM"]
 
 
-def free_udp_port() -> int:
-    """A UDP port nobody is bound to on 127.0.0.1 now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def lfc_process(args: list[str], log_path: Path) -> subprocess.Popen:
-    """`lfc ARGS` as a child process (this interpreter), stdout and stderr to log_path."""
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    """`lfc ARGS` as a child process (as `lfc demo` starts them), stdout and stderr to log_path."""
     with open(log_path, "w") as log:
-        return subprocess.Popen([sys.executable, "-m", "lfc.main", *args], stdout=log, stderr=subprocess.STDOUT,
-                                env=env)
+        return subprocess.Popen(lfc_command() + args, stdout=log, stderr=subprocess.STDOUT, env=child_env())
 
 
-def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> int:
-    """SIGTERM, then SIGKILL after timeout_s; the exit status."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout_s)
+def stop_process(proc: subprocess.Popen) -> int:
+    """`lfc demo`'s stop (SIGTERM, then SIGKILL); the exit status."""
+    stop(proc)
     return proc.returncode
 
 
