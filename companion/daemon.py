@@ -48,8 +48,6 @@ from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
 log = logging.getLogger("lfc.companion")
 
-FENCE_MARGIN_M = np.array([0.0, 0.0, 0.5])  # setpoints stay this far inside the region (above ground)
-
 
 class Daemon:
     """The companion: links, streamer, journal and the teaching loop (wired here, thin like MAVSDK's System)."""
@@ -63,7 +61,7 @@ class Daemon:
         self.vehicle = Endpoint(args.vehicle, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="vehicle")
         self.gcs = Endpoint(args.gcs, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="gcs", signing_key=signing_key)
         self.streamer = Streamer(self.vehicle, VEHICLE_SYS_ID, VEHICLE_COMP_ID,
-                                 fence=(scenario.region_lo_m + FENCE_MARGIN_M, scenario.region_hi_m - FENCE_MARGIN_M))
+                                 fence=(session.planner.region_lo_m, session.planner.region_hi_m))
         self.stop = threading.Event()
         self.t_start = time.monotonic()
         self.counters: collections.Counter = collections.Counter()  # what was dropped, by reason

@@ -15,8 +15,10 @@ exactly the model's trajectory, so the dynamics rows are 0 = 0 - A dx - B du). E
 trial is an open-loop rollout of u + alpha du; only if none decreases the merit is the
 search repeated with rollouts that track the QP's predicted states through LQR gains
 (computed then, and reused by later solves as long as they work).
-The scenario region enters as an exterior quadratic penalty
-P = w sum_t |distance outside the region|^2 (theta-independent): with hard state bounds
+The scenario region, less `vertical_margin_m` above its floor and below its ceiling (the box
+the setpoint stream is fenced to, so that the plan the cuts differentiate is the flight the
+vehicle may fly), and the autopilot's velocity limits, enter as an exterior quadratic penalty
+P = w sum_t (|distance outside the region|^2 + |excess speed|^2) (theta-independent): with hard state bounds
 their multipliers would be missing from the hyperplane's gradient (the cut of eq. 6 then
 no longer passes through theta_k when the plan touches the region, e.g. hovering at the
 start, which lies on the region's face); with the penalty, `hyperplane` differentiates
@@ -44,8 +46,9 @@ import osqp
 import scipy.sparse as sp
 
 from companion.cost import CostFamily, TerminalCost, cost_family
-from companion.dynamics import (A_PATTERN, B_PATTERN, IDX_R, NU, NX, VehicleParams, hover_state,
+from companion.dynamics import (A_PATTERN, B_PATTERN, IDX_R, IDX_V, NU, NX, VehicleParams, hover_state,
                                 jacobians, rollout, rollout_tracking)
+from companion.hyperplane import control_gradient_affine
 from companion.scenario import Scenario
 
 
@@ -67,6 +70,13 @@ class PlannerSettings:
     cost_rtol: float = 1e-5  # ... or the predicted decrease below this times (1 + |J|)
     trust_region_n: float = 4.0  # max change of a rotor thrust per SQP step (N)
     region_margin_m: float = 0.0  # QP keeps positions this far inside the region (start and target lie on its faces)
+    vertical_margin_m: float = 1.5  # plans keep this far below the region's ceiling and above its floor (the ground)
+    # the autopilot's velocity limits (PX4 MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN; sitl_mock's defaults): a plan
+    # faster than the vehicle flies is not the flight flown, and the cuts would differentiate the wrong one
+    vel_xy_max_m_s: float = 12.0  # per horizontal axis
+    vel_up_max_m_s: float = 5.0
+    vel_down_max_m_s: float = 3.0
+    velocity_weight: float = 1e2  # exterior penalty w_v * (speed over a limit)^2 per sample
     min_curvature: float = 1e-4  # floor of the model's Hessian entries
     armijo: float = 1e-4
     max_backtracks: int = 10
@@ -194,13 +204,21 @@ class Planner:
         self._p_indptr, self._p_indices = order_p.indptr.copy(), order_p.indices.copy()
         self._term_offdiag = term - np.diag(np.diag(term))  # P's off-diagonal part (x_{T+1} block)
         self._last = slice(int(last[0]), int(last[-1]) + 1)
-        self._r_idx = self.x_idx[:, IDX_R].ravel()  # positions of r_1..r_{T+1} in z
+        self._rv_idx = np.concatenate([self.x_idx[:, IDX_R], self.x_idx[:, IDX_V]], axis=1).ravel()  # r, v of x_1..x_{T+1}
         # bounds, filled in place every iteration
         s = self.settings
         self._lo = np.zeros(self.n_con)  # dynamics rows: 0 = dx_{t+1} - A_t dx_t - B_t du_t
         self._hi = np.zeros(self.n_con)
-        self._pos_lo = np.tile(self.scenario.region_lo_m - s.region_hard_slack_m, n_t)
-        self._pos_hi = np.tile(self.scenario.region_hi_m + s.region_hard_slack_m, n_t)
+        # the box plans keep to, and the setpoint stream's geofence (companion.daemon): what is
+        # planned is what the vehicle is allowed to fly, so cuts differentiate the flight flown
+        margin = np.array([0.0, 0.0, s.vertical_margin_m])
+        self.region_lo_m = self.scenario.region_lo_m + margin
+        self.region_hi_m = self.scenario.region_hi_m - margin
+        self.vel_lo_m_s = np.array([-s.vel_xy_max_m_s, -s.vel_xy_max_m_s, -s.vel_down_max_m_s])
+        self.vel_hi_m_s = np.array([s.vel_xy_max_m_s, s.vel_xy_max_m_s, s.vel_up_max_m_s])
+        self._penalty_w = np.repeat([s.region_weight, s.velocity_weight], 3)  # per column of region_excess
+        self._pos_lo = np.tile(self.region_lo_m - s.region_hard_slack_m, n_t)
+        self._pos_hi = np.tile(self.region_hi_m + s.region_hard_slack_m, n_t)
         self._zero = np.zeros(self.n_var)
         self._jac = (np.zeros((n_t, NX, NX)), np.zeros((n_t, NX, NU)))
 
@@ -219,9 +237,9 @@ class Planner:
 
     def _p_diag(self, base: np.ndarray, x: np.ndarray) -> np.ndarray:
         """P's diagonal at states x: the base plus the region penalty's curvature 2 w where
-        x_1..x_{T+1} lie outside the region; (n_var,)."""
+        x_1..x_{T+1} lie outside the region or the velocity limits; (n_var,)."""
         d = base.ravel().copy()
-        d[self._r_idx] += 2.0 * self.settings.region_weight * (self.region_excess(x[1:]) != 0).ravel()
+        d[self._rv_idx] += 2.0 * (self._penalty_w * (self.region_excess(x[1:]) != 0)).ravel()
         return d
 
     def _p_times(self, d: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -251,20 +269,29 @@ class Planner:
         return g.ravel()
 
     def region_excess(self, x: np.ndarray) -> np.ndarray:
-        """Signed distance outside the region per position (0 inside), (N, 3)."""
-        r = x[:, IDX_R]
-        return np.maximum(r - self.scenario.region_hi_m, 0) - np.maximum(self.scenario.region_lo_m - r, 0)
+        """Signed excess over the region (positions, m) and the velocity limits (m/s), 0 inside:
+        (N, 6) for states (N, 13), columns r then v."""
+        r, v = x[:, IDX_R], x[:, IDX_V]
+        return np.concatenate([np.maximum(r - self.region_hi_m, 0) - np.maximum(self.region_lo_m - r, 0),
+                               np.maximum(v - self.vel_hi_m_s, 0) - np.maximum(self.vel_lo_m_s - v, 0)], axis=1)
 
     def region_penalty_grad(self, x: np.ndarray) -> np.ndarray:
-        """d P / d x of the region penalty for states (N, 13) (zero outside the r rows)."""
+        """d P / d x of the region and velocity penalty for states (N, 13) (zero outside the r, v rows)."""
         g = np.zeros_like(x)
-        g[:, IDX_R] = 2.0 * self.settings.region_weight * self.region_excess(x)
+        excess = 2.0 * self._penalty_w * self.region_excess(x)
+        g[:, IDX_R], g[:, IDX_V] = excess[:, :3], excess[:, 3:]
         return g
+
+    def control_gradient(self, plan: PlanResult) -> tuple[np.ndarray, np.ndarray]:
+        """(G_t, g_t) with grad_{u_t} = G_t theta + g_t of the objective planned for (J and the
+        region and velocity penalty) along `plan`: what a correction's cut is made of (eq. 6)."""
+        return control_gradient_affine(plan.x, plan.u, self.family, self.terminal, self.vehicle,
+                                       self.region_penalty_grad(plan.x))
 
     def _merit(self, theta, x, u) -> float:
         """The planner's objective: J (eq. 8) plus the region penalty P on x_1..x_{T+1}."""
         excess = self.region_excess(x[1:])
-        return self.cost(theta, x, u) + self.settings.region_weight * float((excess * excess).sum())
+        return self.cost(theta, x, u) + float((self._penalty_w * excess * excess).sum())
 
     def _feedback_gains(self, theta, a_mats, b_mats) -> np.ndarray:
         """LQR gains K_t of the QP's model (Riccati recursion, inequality constraints ignored).

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.cost import cost_family
-from companion.hyperplane import Hyperplane, UninformativeCorrection, control_gradient_affine, correction_cut
+from companion.hyperplane import Hyperplane, UninformativeCorrection, correction_cut
 from companion.keys import Key
 from companion.learner import CutOutcome, Learner
 from companion.planner import PlanResult, Planner
@@ -74,8 +74,7 @@ class TeachingSession:
         outcomes of corrections that gave no cut (their half-space does not involve theta)."""
         if not corrections:
             return [], []
-        g_mat, g_vec = control_gradient_affine(plan.x, plan.u, self.family, self.planner.terminal,
-                                               self.planner.vehicle, self.planner.region_penalty_grad(plan.x))
+        g_mat, g_vec = self.planner.control_gradient(plan)
         pairs = [(c.step, c.key.direction) for c in corrections]
         groups = [pairs] if self.combine_cuts else [[p] for p in pairs]
         cuts, skipped = [], []

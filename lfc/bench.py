@@ -62,13 +62,11 @@ def eq6_corrections(session, theta_star):
     """The synthetic operator's correction at the current plan (eq. 6 with theta*)."""
     import numpy as np
 
-    from companion.hyperplane import control_gradient_affine
     from companion.keys import Key
     from companion.session import Correction
 
     plan = session.plan
-    g_mat, g_vec = control_gradient_affine(plan.x, plan.u, session.family, session.planner.terminal,
-                                           session.planner.vehicle)
+    g_mat, g_vec = session.planner.control_gradient(plan)
     keys = list(Key)
     directions = np.array([k.direction for k in keys])
     score = (-(g_mat @ np.asarray(theta_star)) - g_vec) @ directions.T  # (T+1, 6)

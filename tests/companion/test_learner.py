@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from companion.cost import cost_family
-from companion.hyperplane import Hyperplane, control_gradient_affine, correction_cut
+from companion.hyperplane import Hyperplane, correction_cut
 from companion.keys import Key
 from companion.learner import Learner
 from companion.planner import Planner
@@ -16,7 +16,7 @@ DIRECTIONS = np.array([k.direction for k in Key])
 
 def eq6_correction(planner: Planner, plan, theta_star: np.ndarray):
     """The operator who knows theta*: the step t and key a maximising <-(G_t theta* + g_t), a>."""
-    g_mat, g_vec = control_gradient_affine(plan.x, plan.u, planner.family, planner.terminal, planner.vehicle)
+    g_mat, g_vec = planner.control_gradient(plan)
     score = (-(g_mat @ theta_star) - g_vec) @ DIRECTIONS.T  # (T+1, 6)
     t, k = np.unravel_index(int(np.argmax(score)), score.shape)
     assert score[t, k] > 0
@@ -59,7 +59,9 @@ def test_that_theta_approaches_theta_star_on_the_informed_coordinates(taught):
     err = np.abs(thetas - THETA_STAR) / (fam.omega0_hi - fam.omega0_lo)
     for axis in (0, 2):  # rx^2 and rz^2: the task (start -> target in x and z) informs them
         assert err[-1, axis] < 0.5 * err[0, axis], err[:, axis]
-    assert np.all(np.diff([learner._ellipsoids[k].log_volume for k in range(len(learner._ellipsoids))]) < 0)
+    # the volume never grows; a cut that misses the ellipsoid (a correction that teaches nothing new) keeps it
+    log_volumes = [e.log_volume for e in learner._ellipsoids]
+    assert np.all(np.diff(log_volumes) < 1e-6) and log_volumes[-1] < log_volumes[0] - 1.0
 
 
 @pytest.mark.xfail(reason="session convention (cut_through_theta=True): plans with active thrust/region bounds are "

@@ -58,8 +58,9 @@ def _ipopt_cost(planner: Planner, theta: np.ndarray, u_init: np.ndarray, x_init:
              + term.w_att * att + term.w_rate * ca.sumsqr(xe[10:13]))
     opti.minimize(cost)
     opti.subject_to(opti.bounded(vp.thrust_min_n, ca.vec(U), vp.thrust_max_n))
-    for k in range(3):
-        opti.subject_to(opti.bounded(scn.region_lo_m[k], X[k, :], scn.region_hi_m[k]))
+    for k in range(3):  # the planner's box (the region less its vertical margin) and velocity limits
+        opti.subject_to(opti.bounded(planner.region_lo_m[k], X[k, :], planner.region_hi_m[k]))
+        opti.subject_to(opti.bounded(planner.vel_lo_m_s[k], X[3 + k, :], planner.vel_hi_m_s[k]))
     opti.set_initial(U, u_init.T)
     opti.set_initial(X, x_init.T)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": 500, "tol": 1e-8})
@@ -123,6 +124,21 @@ def test_that_corner_plans_are_finite_and_within_thrust_bounds(theta):
     assert np.all(plan.u >= -1e-6) and np.all(plan.u <= 10 + 1e-6)
     assert np.allclose(np.linalg.norm(plan.x[:, 6:10], axis=1), 1.0)
     assert isinstance(plan.status, str) and plan.sqp_iterations >= 1 and isinstance(plan.osqp_status, str)
+
+
+@pytest.mark.parametrize("theta", [(-1.0, 0.0, 4.4, 0.25), (-0.07, 0.0, 2.5, 0.25), (0.0, 0.0, 0.03, 0.25)])
+def test_that_plans_keep_the_ground_clearance_and_the_autopilots_velocity_limits(theta):
+    # a strong rz^2 weight pulls the plan to the floor and a fast dash follows: without the margin and
+    # the limits such plans skim the ground at over 20 m/s, which the vehicle cannot fly
+    planner = Planner(SCENARIO, "4d")
+    plan = planner.solve(np.array(theta))
+    s = planner.settings
+    assert np.all(plan.x[:, 2] >= SCENARIO.region_lo_m[2] + s.vertical_margin_m - 0.15), plan.x[:, 2].min()
+    v = plan.x[:, 3:6]
+    tol = 0.6  # an exterior penalty (settings.velocity_weight), not a hard bound: a small excess remains
+    assert np.all(np.abs(v[:, :2]) <= s.vel_xy_max_m_s + tol), np.abs(v[:, :2]).max()
+    assert np.all(v[:, 2] <= s.vel_up_max_m_s + tol) and np.all(v[:, 2] >= -s.vel_down_max_m_s - tol), v[:, 2]
+    assert planner.settings.vertical_margin_m > 0 and np.all(planner.region_lo_m <= planner.region_hi_m)
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0.25], [0, 0, 0.25], [0, 0, 0, 0.1, 0.2], [0, np.inf, 0, 0.1]])
