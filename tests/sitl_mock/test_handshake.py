@@ -128,3 +128,44 @@ def test_that_the_vehicle_also_answers_a_second_peer(client, vehicle):
         client.wait_for("HEARTBEAT", cond=lambda m: m.base_mode == 129)  # the first peer sees it too
     finally:
         other.close()
+
+
+def test_that_a_pilot_at_a_gcs_overrides_offboard_and_the_setpoints_are_then_ignored(client, vehicle,
+                                                                                     take_off_offboard):
+    """PX4: the pilot's mode switch wins over the companion's stream. DO_SET_MODE POSCTL and SET_MODE
+    AUTO.LOITER from a GCS (system 255) are accepted; the offboard setpoints that keep coming are
+    ignored (it holds where it was); with the stream alive the pilot can switch back to OFFBOARD."""
+    from sitl_mock.client import Client
+    from sitl_mock.link import mavlink
+    here, far = (-16.0, 0.0, 4.0), (-10.0, 3.0, 6.0)
+    take_off_offboard(client, here)
+    pilot = Client(sys_id=255, comp_id=190)
+
+    def pump():  # the companion's stream goes on while the pilot acts
+        client.recv(0.002)
+
+    def drain_pilot():  # the pilot's backlog of telemetry: its socket, full, would drop the ACK
+        while pilot.recv(0.001):
+            pump()
+
+    def pilot_switch(main_mode):
+        drain_pilot()
+        return pilot.command(MAV_CMD_DO_SET_MODE, 129, main_mode, 0, during=pump)
+
+    try:
+        pilot.vehicle_addr = client.vehicle_addr
+        assert pilot_switch(3) == 0  # POSCTL
+        client.wait_for("HEARTBEAT", cond=lambda m: m.custom_mode == 0x00030000 and m.base_mode == 129)
+        client.follow(lambda t: (far, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))  # the companion pulls away
+        client.run_for(3.0)
+        assert math.dist(client.positions_enu[-1][1], here) < 0.3
+        drain_pilot()
+        pilot.send(mavlink.MAVLink_set_mode_message(1, 129, HOLD))  # SET_MODE AUTO.LOITER
+        assert pilot.wait_for("COMMAND_ACK", cond=lambda m: m.command == mavlink.MAVLINK_MSG_ID_SET_MODE).result == 0
+        client.wait_for("HEARTBEAT", cond=lambda m: m.custom_mode == HOLD)
+        client.run_for(2.0)
+        assert math.dist(client.positions_enu[-1][1], here) < 0.3
+        assert pilot_switch(6) == 0  # back to OFFBOARD: the stream is live
+        client.wait_until(lambda: math.dist(client.positions_enu[-1][1], far) < 0.3, 1.0, 60.0)
+    finally:
+        pilot.close()
