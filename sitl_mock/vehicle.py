@@ -13,7 +13,11 @@ log line every `counter_report_s` of simulation time when they changed.
 
 The simulation clock: `speed` simulated seconds per wall second (math.inf: as fast as
 possible). The physics advances in fixed steps of 1/physics_hz; input is read between
-steps; all timestamps sent are simulation time.
+steps; all timestamps sent are simulation time. A process that fell behind the wall clock
+catches up by at most MAX_LAG_SIM_S of simulated time without reading its input; beyond
+that the simulated world pauses (a counted clock slip): at --speed 8 a 0.15 s stall of this
+process would otherwise be 1.2 s of simulated time without a setpoint, an offboard-loss
+failsafe that a PX4 running in real time would never see.
 """
 from __future__ import annotations
 
@@ -41,7 +45,7 @@ VEL_LIMIT_M_S = 50.0
 ACC_LIMIT_M_S2 = 50.0
 YAW_LIMIT_RAD = 4.0 * math.pi
 YAW_RATE_LIMIT_RAD_S = 10.0
-MAX_LAG_WALL_S = 0.25  # behind the wall clock by more than this: skip ahead, count a clock slip
+MAX_LAG_SIM_S = 0.2  # behind the wall clock by more than this simulated time: pause, count a clock slip
 REJECT_KEYS = ("rx_bad_crc", "rx_bad_prefix", "rx_bad_frame", "rx_truncated", "rx_undecodable",
                "rx_unknown_msg", "rx_invalid_field", "rx_wrong_target", "rx_unsupported")
 _SHORT = {"rx_bad_crc": "crc", "rx_bad_prefix": "pfx", "rx_bad_frame": "frm", "rx_truncated": "cut",
@@ -144,7 +148,7 @@ class Vehicle:
                 self.poll()
                 continue
             target_s = sim0 + (time.monotonic() - wall0) * speed
-            if (target_s - self.t_s) / speed > MAX_LAG_WALL_S:
+            if target_s - self.t_s > MAX_LAG_SIM_S:
                 self.counters["clock_slips"] += 1
                 wall0, sim0 = time.monotonic(), self.t_s
                 target_s = self.t_s
