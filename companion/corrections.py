@@ -56,7 +56,7 @@ class StationInput:
         self.counters = counters  # what was dropped, by reason
         self.stats = stats  # what was taken
         self.flight_duration_s = flight_duration_s
-        self.started = started
+        self.started = started  # the operator's go-ahead (USER_2 start, --autostart); a pilot override withdraws it
         self.window = FlightWindow(0, 0, 0.0, False)
         self.press_lock = threading.Lock()
         self.last_gcs_hb = -math.inf

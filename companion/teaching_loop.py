@@ -6,11 +6,15 @@ fly again, until the operator finishes or aborts, a flight passes the gate check
 PX4 offboard as the vehicle expects it: stream first, then OFFBOARD, then arm. Failure handling
 (DESIGN.md, "Bad input and faults"): a lost station holds at the start before the next flight; a
 lost or rebooted vehicle stops the stream, ends the flight cut short "interrupted" and decides
-its presses, waits for telemetry and re-handshakes. Runs on the main thread; it reads the
-vehicle's snapshots and the controls queue, and replaces the press window whole.
+its presses, waits for telemetry and re-handshakes. A pilot override (the vehicle, still alive,
+leaves OFFBOARD or is disarmed: RC or GCS mode switch, PX4 failsafe) wins: the flight cut short
+is ended the same way, and the companion sends no mode change or arm command until the operator
+starts again (`on_pilot_override`). Runs on the main thread; it reads the vehicle's snapshots and
+the controls queue, and replaces the press window whole.
 """
 from __future__ import annotations
 
+import enum
 import math
 import queue
 import threading
@@ -26,7 +30,7 @@ from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return
                                 TAKEOFF_SPEED_M_S)
 from companion.store import Store
 from companion.update import Update
-from companion.vehicle import OFFBOARD_CUSTOM_MODE, Vehicle, VehicleLost
+from companion.vehicle import OFFBOARD_CUSTOM_MODE, PilotOverride, Vehicle, VehicleLost, override_of
 
 FLIGHT_LEAD_S = 0.3  # vehicle time between announcing a flight and its start
 PRESS_GRACE_S = 0.6  # vehicle time after a flight's end during which its presses are still taken
@@ -41,6 +45,14 @@ class SessionEnded(Exception):
     def __init__(self, action: pr.Action) -> None:
         super().__init__(action.name)
         self.action = action
+
+
+class Ending(enum.Enum):
+    """How the teaching ends: what is left to do with the vehicle."""
+
+    RETURN = "return to the start and land"  # finish, success, --max-flights
+    LAND_HERE = "land where it is"  # abort
+    PILOT = "leave it to the pilot"  # finish while the pilot has the vehicle
 
 
 class TeachingLoop:
@@ -64,6 +76,7 @@ class TeachingLoop:
         self.finish_requested = False
         self.relearn_requested = False
         self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
+        self.guard_since: float | None = None  # watching for a pilot override since (monotonic), None: not
 
     def run(self) -> int:
         """The session: resume, wait for start, teach, return and land; the exit code."""
@@ -75,10 +88,11 @@ class TeachingLoop:
                 if self.stop.wait(0.1):
                     return 0
                 self._drain_idle_controls()
-            aborted = self._teach(k)
-            if not aborted:
-                self.fly_return_safely()
-            self.land()
+            ending = self._teach(k)
+            if ending is Ending.RETURN and not self.fly_return_safely():
+                ending = Ending.PILOT
+            if ending is not Ending.PILOT:
+                self.land()
         except SessionEnded:
             pass
         finally:
@@ -97,22 +111,32 @@ class TeachingLoop:
         except SessionEnded:
             raise
 
-    def fly_return_safely(self) -> None:
-        """The way back to the start, unless the vehicle is lost."""
+    def fly_return_safely(self) -> bool:
+        """The way back to the start, unless the vehicle is lost; False if the pilot took over on
+        the way (the session ends then: no landing, the vehicle is the pilot's)."""
         try:
             self.fly_return()
         except VehicleLost:
             pass
+        except PilotOverride as err:
+            self.on_pilot_override(err, self.announcer.flight_k)
+            self.announcer.say(SEV_NOTICE, "session ends: the vehicle is the pilot's")
+            return False
+        return True
 
-    def _teach(self, k: int) -> bool:
-        """Flights until success, finish, max flights; True if aborted (land where it is)."""
+    def _teach(self, k: int) -> Ending:
+        """Flights until success, finish, max flights or abort; what is left to do with the vehicle."""
         while True:
             try:
-                if not self._at_start_ready():
+                if not self.station.started:  # after a pilot override: the operator's start again
+                    if not self.hold_for_operator():
+                        return Ending.PILOT
+                    self.handshake()
+                elif not self._at_start_ready():
                     self.handshake()
                 while not self.stop.is_set():
                     if self.finish_requested or k > self.args.max_flights:  # after a flight cut short
-                        return False
+                        return Ending.RETURN
                     if self.relearn_requested:
                         self.relearn_requested = False
                         self.update.relearn()
@@ -126,17 +150,19 @@ class TeachingLoop:
                                                      for p in self.store.presses(flight=k)], [],
                                                  self.session.plan.theta)
                         self.announcer.say(SEV_NOTICE, f"success on flight {k}")
-                        return False
+                        return Ending.RETURN
                     self.update.decide(k)
                     if self.finish_requested or k >= self.args.max_flights:
-                        return False
+                        return Ending.RETURN
                     k += 1
                     self.fly_return()
             except VehicleLost as err:
                 k = self.on_vehicle_lost(err, k)
+            except PilotOverride as err:
+                k = self.on_pilot_override(err, k)
             except SessionEnded as end:
                 if end.action == pr.Action.ABORT:
-                    return True
+                    return Ending.LAND_HERE
                 raise
 
     def hold_for_station(self) -> None:
@@ -156,7 +182,23 @@ class TeachingLoop:
         Returns the next flight."""
         self.announcer.say(SEV_WARNING, f"vehicle lost: {err}"[:50])
         self.store.event("vehicle_lost", str(err))
+        self.guard_since = None
         self.streamer.set_reference(None)
+        k = self._end_cut_short(k)
+        while not self.vehicle.alive():
+            if self.stop.wait(0.2):
+                raise SessionEnded(pr.Action.ABORT)
+            self._poll_controls(False)
+        self.vehicle.flown.clear()
+        self.vehicle.rebooted = False
+        then = "re-handshake" if self.station.started else "waiting for start (pilot override)"
+        self.store.event("vehicle_back", f"telemetry again: {then}")
+        self.announcer.say(SEV_NOTICE, f"vehicle back: {then}"[:50])
+        return k
+
+    def _end_cut_short(self, k: int) -> int:
+        """Close the press window; a flight begun and not ended is ended "interrupted" and its
+        presses are decided (as on a resume). Returns the next flight."""
         with self.station.press_lock:
             self.station.window = FlightWindow(k, 0, 0.0, False)
         if self.open_flight is not None:
@@ -164,15 +206,63 @@ class TeachingLoop:
             self.store.end_flight(cut_short, "interrupted", None, None, None, False)
             self.update.decide(cut_short)
             k = cut_short + 1
-        while not self.vehicle.alive():
-            if self.stop.wait(0.2):
+        return k
+
+    def on_pilot_override(self, err: PilotOverride, k: int) -> int:
+        """The vehicle left OFFBOARD or was disarmed (RC or GCS mode switch, PX4 failsafe): PX4's
+        rule is that the pilot wins, so the companion stops what it flew at once and never fights
+        it. A flight cut short is ended "interrupted" and its presses decided (as on a vehicle
+        loss); the station is told; no DO_SET_MODE or arm goes to the vehicle until the operator
+        sends USER_2 start (then the handshake as after a vehicle loss, and the next flight). The
+        operator's finish ends the session leaving the vehicle to the pilot; abort lands it.
+
+        The setpoint stream goes on, as a hold at the vehicle's own position while it is out of
+        OFFBOARD (`_hold_here`): PX4 applies offboard setpoints only in OFFBOARD, so outside it
+        they are ignored, and a live stream is what lets the pilot switch back to OFFBOARD (PX4
+        refuses OFFBOARD without one); the vehicle then holds where the pilot left it, not where
+        the override began. Returns the next flight."""
+        flight = self.open_flight
+        self.guard_since = None
+        self.station.started = False  # the operator's USER_2 start is needed to fly again
+        self.store.event("pilot_override", f"{err}" + (f"; flight {flight} interrupted" if flight is not None
+                                                        else f"; in state {self.announcer.state.name.lower()}"))
+        self.announcer.say(SEV_WARNING, f"pilot took over ({err}): start resumes"[:50])
+        self.announcer.set_state(pr.State.OVERRIDDEN)
+        self._hold_here()
+        return self._end_cut_short(k)
+
+    def hold_for_operator(self) -> bool:
+        """After a pilot override: send the vehicle nothing but the hold stream until the operator's
+        USER_2 start (True: re-handshake) or finish (False); abort raises SessionEnded. A press now
+        is denied (not flying), as between flights."""
+        self.announcer.set_state(pr.State.OVERRIDDEN)
+        while not self.station.started:
+            if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
             self._poll_controls(False)
-        self.vehicle.flown.clear()
-        self.vehicle.rebooted = False
-        self.store.event("vehicle_back", "telemetry again: re-handshake")
-        self.announcer.say(SEV_NOTICE, "vehicle back: re-handshake")
-        return k
+            if self.finish_requested:
+                self.store.event("finish_after_override", "the vehicle stays the pilot's: no return, no landing")
+                return False
+            self.vehicle.time_s()  # quiet or rebooted: VehicleLost (stops the stream; held again when back)
+            self._hold_here()
+        self.store.event("resume_after_override", "operator start: re-handshake")
+        self.announcer.say(SEV_NOTICE, "operator start: re-handshake")
+        return True
+
+    def _hold_here(self) -> None:
+        """While the vehicle is out of OFFBOARD (or disarmed), stream a hold at its position; in
+        OFFBOARD (the pilot switched back) keep the last hold point, where it is held."""
+        s, vs = self.vehicle.snapshot, self.vehicle.status
+        if s is not None and (vs is None or override_of(vs, -math.inf) is not None):
+            self.streamer.set_reference(hold(s.pos_enu_m))
+
+    def check_override(self) -> None:
+        """PilotOverride if a heartbeat since the handshake says the vehicle is out of OFFBOARD or
+        disarmed (VehicleLost if it rebooted instead)."""
+        if self.guard_since is not None:
+            reason = self.vehicle.override(self.guard_since)
+            if reason is not None:
+                raise PilotOverride(reason)
 
     def _at_start_ready(self) -> bool:
         vs = self.vehicle.status
@@ -201,6 +291,7 @@ class TeachingLoop:
             if self.stop.is_set():
                 raise SessionEnded(pr.Action.ABORT)
             self._poll_controls(True)
+            self.check_override()
             now = time.monotonic()
             if (self.vehicle.time_s() >= until_s and now - wall0 >= wall_min_s
                     and (cond is None or cond())):
@@ -216,7 +307,9 @@ class TeachingLoop:
 
     # ------------------------------------------------------------------ flying
     def handshake(self) -> None:
-        """PX4 offboard: stream first, then OFFBOARD, then arm; take off to the start point."""
+        """PX4 offboard: stream first, then OFFBOARD, then arm; take off to the start point (from
+        then on a pilot override is watched for)."""
+        self.guard_since = None
         self.announcer.set_state(pr.State.STARTING)
         while not self.vehicle.alive():
             if self.stop.wait(0.1):
@@ -234,6 +327,7 @@ class TeachingLoop:
             result = self.vehicle.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             if result != pr.ACCEPTED:
                 raise VehicleLost(f"arming refused (result {result})")
+        self.guard_since = time.monotonic()  # heartbeats from now on show what its answers did
         start = self.scenario.start_pos_enu_m
         waypoints, speed = self._to_start(self.vehicle.snapshot.pos_enu_m)
         ref = min_jerk_path(waypoints, self.vehicle.time_s() + 0.1, speed, label="takeoff")
@@ -266,6 +360,7 @@ class TeachingLoop:
 
     def fly_flight(self, k: int) -> tuple[np.ndarray, object]:
         """Fly the plan of theta_k; returns the flown positions during the flight and its gate check."""
+        self.check_override()  # the pilot may have taken over since the last wait
         out = self.announcer
         plan = self.session.plan
         learner = self.session.learner
@@ -298,6 +393,7 @@ class TeachingLoop:
 
     def land(self) -> None:
         """MAV_CMD_NAV_LAND where the vehicle is; wait until it reports landed."""
+        self.guard_since = None  # LAND leaves OFFBOARD
         self.announcer.set_state(pr.State.LANDING)
         result = self.vehicle.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"),
                                       float("nan"))

@@ -22,11 +22,18 @@ VEHICLE_SYS_ID = 1
 VEHICLE_COMP_ID = 1
 VEHICLE_LOST_S = 2.0  # wall: no telemetry for this long -> vehicle link lost
 REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it rebooted
-OFFBOARD_CUSTOM_MODE = 6 << 16
+OFFBOARD_CUSTOM_MODE = 6 << 16  # PX4 custom_mode = main_mode << 16 | sub_mode << 24 (PX4-NOTES.md)
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 
 
 class VehicleLost(RuntimeError):
     """The vehicle link went quiet."""
+
+
+class PilotOverride(RuntimeError):
+    """The vehicle, still alive, left OFFBOARD or was disarmed while the companion flew it: the
+    pilot (RC or a GCS) or a PX4 failsafe took over. The message says what it reports now."""
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,29 @@ class VehicleStatus:
     custom_mode: int
     landed_state: int
     wall_s: float
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4's name of a HEARTBEAT custom_mode ("POSCTL", "AUTO.LOITER", ...; "mode 0x..." if unknown)."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main)
+    if name is None:
+        return f"mode {custom_mode:#010x}"
+    return f"{name}.{PX4_AUTO_SUB_MODES.get(sub, sub)}" if main == 4 else name
+
+
+def override_of(status: VehicleStatus | None, since_wall_s: float) -> str | None:
+    """Why the vehicle is no longer the companion's to fly ("disarmed", or the PX4 mode it is in
+    instead of OFFBOARD), or None while it is armed and in OFFBOARD. Only a heartbeat received
+    after since_wall_s (companion monotonic time, e.g. when its own OFFBOARD and arm commands
+    were acknowledged) counts, so that one sent before them is not taken for an override."""
+    if status is None or status.wall_s <= since_wall_s:
+        return None
+    if not status.armed:
+        return "disarmed"
+    if status.custom_mode != OFFBOARD_CUSTOM_MODE:
+        return px4_mode_name(status.custom_mode)
+    return None
 
 
 class Vehicle:
@@ -104,6 +134,16 @@ class Vehicle:
             self.rebooted = False
             raise VehicleLost("the vehicle rebooted")
         return s.t_boot_ms * 1e-3
+
+    def override(self, since_wall_s: float) -> str | None:
+        """`override_of` the last heartbeat, once a position sample has arrived after it: a
+        rebooted vehicle's first heartbeat says disarmed, and only its position (a clock gone
+        back) tells the reboot, which raises VehicleLost here (as when quiet) instead."""
+        status, snap = self.status, self.snapshot
+        if status is None or snap is None or snap.wall_s <= status.wall_s:
+            return None
+        self.time_s()
+        return override_of(status, since_wall_s)
 
     def command(self, command: int, *params: float, timeout_s: float = 1.0, tries: int = 5) -> int:
         """COMMAND_LONG to the vehicle; its COMMAND_ACK result (retries like MAVSDK); -1 on no answer."""

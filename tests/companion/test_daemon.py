@@ -1,5 +1,6 @@
-"""The correction protocol's validation (companion.protocol), the daemon's refusal of a bad model, and its
-handling of planner failures (keep the flown plan, tell the station)."""
+"""The correction protocol's validation (companion.protocol), the daemon's refusal of a bad model, its
+handling of planner failures (keep the flown plan, tell the station) and of a pilot override (end the
+flight cut short, command nothing, wait for the operator's start)."""
 import math
 import subprocess
 import sys
@@ -83,11 +84,15 @@ def daemon_and_station(tmp_path):
     store.close()
 
 
-def _texts(station, timeout_s=1.0):
+def _messages(station, timeout_s=1.0):
     out, deadline = [], time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        out += [m.text for m in station.receive(0.05) if m.get_type() == "STATUSTEXT"]
+        out += station.receive(0.05)
     return out
+
+
+def _texts(station, timeout_s=1.0):
+    return [m.text for m in _messages(station, timeout_s) if m.get_type() == "STATUSTEXT"]
 
 
 def test_that_a_planner_exception_keeps_the_flown_plan_journals_the_cuts_and_tells_the_station(daemon_and_station):
@@ -164,3 +169,70 @@ def test_that_the_way_to_the_start_after_a_handshake_is_clear_of_the_gate_frames
     samples = np.array([ref.sample(t).pos_enu_m for t in np.arange(0.0, ref.end_s + 0.05, 0.05)])
     assert np.allclose(samples[-1], daemon.scenario.start_pos_enu_m)
     assert path_clear_of_frames(daemon.scenario, samples)  # (-4.5, 1, 6) is in gate A's opening
+
+
+# --- pilot override: the teaching loop's handling, the same daemon in this process --------------
+
+def _from_station(daemon, command, *params):
+    """A COMMAND_LONG from the station (255/190) for the companion, handed on as its rx thread does."""
+    from companion.link import mavlink
+
+    p = list(params) + [0.0] * (7 - len(params))
+    buf = mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, command, 0, *map(float, p)).pack(
+        mavlink.MAVLink(None, srcSystem=pr.GCS_SYS_ID, srcComponent=190))
+    daemon.station._on_command(mavlink.MAVLink(None).parse_buffer(buf)[0])
+
+
+def test_that_a_pilot_override_mid_flight_ends_it_interrupted_and_commands_the_vehicle_nothing(daemon_and_station):
+    from companion.offboard import VehicleSnapshot
+    from companion.vehicle import PilotOverride, VehicleStatus
+
+    daemon, station = daemon_and_station
+    loop, store, vehicle = daemon.loop, daemon.store, daemon.vehicle_side
+    commands = []
+    vehicle.command = lambda *a, **kw: commands.append(a) or pr.ACCEPTED
+    vehicle.snapshot = VehicleSnapshot(9000, (-10.0, 1.0, 5.0), (2.0, 0.0, 0.0), time.monotonic())
+    loop.open_flight = 1  # flying flight 1 (the fixture journaled it and a press)
+    loop.guard_since = time.monotonic() - 1.0
+    loop.check_override()  # no heartbeat yet: nothing to say
+    vehicle.status = VehicleStatus(True, 0x00030000, 2, time.monotonic())  # the pilot switched to POSCTL
+    loop.check_override()  # undecided until a position sample after that heartbeat (it would tell a reboot)
+    vehicle.snapshot = VehicleSnapshot(9020, (-10.0, 1.0, 5.0), (2.0, 0.0, 0.0), time.monotonic() + 1e-6)
+    with pytest.raises(PilotOverride, match="POSCTL") as err:
+        loop.check_override()
+    assert loop.on_pilot_override(err.value, 1) == 2
+    assert commands == []  # no DO_SET_MODE, no arm
+    flight = store.flights()[0]
+    assert flight.flown is None and flight.success is False  # ended "interrupted", then decided
+    assert store.presses(flight=1)[0].verdict == "accepted"
+    assert [t for _, _, t in store.events("pilot_override")] == ["POSCTL; flight 1 interrupted"]
+    assert loop.open_flight is None and loop.guard_since is None and not daemon.station.window.open
+    assert not daemon.station.started  # flying again needs the operator's start
+    hold = daemon.streamer.references.get_nowait()  # the stream goes on, as a hold where the vehicle is
+    assert hold.sample(100.0).pos_enu_m == pytest.approx((-10.0, 1.0, 5.0))
+    texts = _texts(station)
+    assert any(t.startswith("pilot took over (POSCTL)") for t in texts) and "lfc: overridden" in texts
+    loop.check_override()  # no longer watched: it is the pilot's
+
+
+def test_that_while_overridden_a_press_is_denied_start_resumes_and_finish_leaves_it_to_the_pilot(
+        daemon_and_station):
+    from companion.vehicle import PilotOverride
+
+    daemon, station = daemon_and_station
+    loop = daemon.loop
+    loop.open_flight = 1
+    loop.on_pilot_override(PilotOverride("AUTO.LOITER"), 1)
+    _from_station(daemon, pr.MAV_CMD_USER_1, 3, 50)  # a press while the pilot has the vehicle
+    _from_station(daemon, pr.MAV_CMD_USER_2, int(pr.Action.START))
+    acks = {m.command: m for m in _messages(station) if m.get_type() == "COMMAND_ACK"}
+    assert (acks[pr.MAV_CMD_USER_1].result, acks[pr.MAV_CMD_USER_1].progress) == (pr.DENIED,
+                                                                                  pr.DenyReason.NOT_FLYING)
+    assert acks[pr.MAV_CMD_USER_2].result == pr.ACCEPTED
+    assert daemon.store.press(50) is None
+    assert loop.hold_for_operator() is True  # start: the handshake again, then the next flight
+    assert len(daemon.store.events("resume_after_override")) == 1
+    loop.on_pilot_override(PilotOverride("disarmed"), 2)  # again, between flights
+    _from_station(daemon, pr.MAV_CMD_USER_2, int(pr.Action.FINISH))
+    assert loop.hold_for_operator() is False  # the session ends; no return, no landing
+    assert loop.finish_requested and len(daemon.store.events("finish_after_override")) == 1

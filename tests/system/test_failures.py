@@ -1,5 +1,6 @@
 """Failure handling with real processes over UDP (issue 5, daemon): the ground station goes quiet
-(its heartbeats stop), the vehicle goes quiet (the sitl process is stopped, then continued)."""
+(its heartbeats stop), the vehicle goes quiet (the sitl process is stopped, then continued), a pilot
+at a ground station takes the vehicle out of OFFBOARD mid-flight."""
 import os
 import signal
 import time
@@ -7,6 +8,7 @@ import time
 import pytest
 
 from companion import protocol as pr
+from companion.link import mavlink
 from lfc.bench_companion import SetpointTap
 from lfc.station import Station
 from tests.system.conftest import log_tail
@@ -14,6 +16,8 @@ from tests.system.conftest import log_tail
 pytestmark = pytest.mark.system
 
 START_ENU_M = (-16.0, 0.0, 4.0)  # scenarios/paper.toml
+POSCTL = 0x00030000  # PX4 custom_mode (PX4-NOTES.md)
+MAV_CMD_DO_SET_MODE = 176
 
 
 def _until(station, cond, timeout_s, on_msg=None):
@@ -40,6 +44,20 @@ def _near_start(station, tol_m=1.0):
 
 def _events(db, kind):
     return [r[0] for r in db.execute("SELECT text FROM events WHERE kind = ? ORDER BY id", (kind,))]
+
+
+def _record_state(station, states):
+    if not states or states[-1] != station.view.state:
+        states.append(station.view.state)
+
+
+def _press_in_flight_1(station, comp):
+    """Wait until flight 1 flies, press a key in it; the acknowledged press's sequence number."""
+    assert _until(station, lambda: station.view.state == pr.State.FLYING and station.view.flight == 1, 60), \
+        log_tail(comp)
+    seq = station.press(3, float("nan"), 1)
+    assert _until(station, lambda: seq in station.acks, 3)
+    return seq
 
 
 def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_until_it_is_back(system):
@@ -85,13 +103,10 @@ def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is
     states = []
 
     def record_state(_msg):
-        if not states or states[-1] != st.view.state:
-            states.append(st.view.state)
+        _record_state(st, states)
 
     try:
-        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
-        seq = st.press(3, float("nan"), 1)  # a press of the flight that will be cut short
-        assert _until(st, lambda: seq in st.acks, 3)
+        seq = _press_in_flight_1(st, comp)  # a press of the flight that will be cut short
         os.kill(sitl.pid, signal.SIGSTOP)  # the vehicle stops sending
         t_stop = time.time()
         try:
@@ -142,3 +157,56 @@ def test_that_a_rebooted_vehicle_is_armed_and_flown_again(system):
     # flight 2's flown trajectory is on the new vehicle's clock only
     t0, flown = db.execute("SELECT t0_boot_ms, flown FROM flights WHERE k = 2").fetchone()
     assert t0 is not None and flown is not None
+
+
+def test_that_a_pilot_override_mid_flight_wins_and_only_the_operators_start_flies_again(system):
+    system.sitl(speed="2")  # a flight lasts 2.5 s of wall time: the switch lands in it
+    comp = system.companion("--max-flights", "3")
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=600)
+    tap = SetpointTap(system.vport)
+    db = system.db()
+    modes, states = [], []  # the vehicle's heartbeats (wall, custom_mode) as the station sees them; states
+
+    def watch(msg):
+        if msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1):
+            modes.append((time.monotonic(), msg.custom_mode))
+        _record_state(st, states)
+
+    try:
+        seq = _press_in_flight_1(st, comp)  # a press of the flight the pilot will cut short
+        _until(st, lambda: False, 0.5)  # well into the flight (it starts 0.3 s of vehicle time after the announcement)
+        # the pilot at the ground station switches to POSCTL (through the companion's router, as with QGC)
+        st.ep.send(mavlink.MAVLink_command_long_message(1, 1, MAV_CMD_DO_SET_MODE, 0, 129, 3, 0, 0, 0, 0, 0))
+        assert _until(st, lambda: st.view.state == pr.State.OVERRIDDEN, 10, watch), log_tail(comp)
+        assert _until(st, lambda: any(t.startswith("pilot took over (POSCTL)") for t in st.texts), 2, watch), st.texts
+        t_over, t_over_wall, n_texts = time.monotonic(), time.time(), len(st.texts)
+        st.positions.clear()
+        _until(st, lambda: False, 4.0, watch)  # the companion must not fight the pilot
+        held = [t for t in tap.arrivals_s if t_over_wall < t < t_over_wall + 4.0]
+        # the hold stream goes on, paced like the position telemetry (a loaded machine may stall the sitl)
+        assert len(held) > 20 and len(held) >= 0.5 * len(st.positions), (len(held), len(st.positions))
+        after = [m for t, m in modes if t > t_over]
+        assert len(after) >= 4 and set(after) == {POSCTL}, after
+        vehicle_texts = st.texts[n_texts:]
+        assert not [t for t in vehicle_texts if "Mode: OFFBOARD" in t or "Armed" in t], vehicle_texts
+        assert st.view.state == pr.State.OVERRIDDEN
+        denied = st.press(3)  # a press while the pilot has the vehicle
+        assert _until(st, lambda: denied in st.acks, 3)
+        assert (st.acks[denied].result, st.acks[denied].progress) == (pr.DENIED, pr.DenyReason.NOT_FLYING)
+        flown, success = db.execute("SELECT flown, success FROM flights WHERE k = 1").fetchone()
+        assert flown is None and success == 0  # ended "interrupted", then its presses decided
+        assert db.execute("SELECT verdict FROM presses WHERE seq = ?", (seq,)).fetchone()[0] is not None
+        assert _events(db, "pilot_override") == ["POSCTL; flight 1 interrupted"]
+        assert len(_events(db, "handshake")) == 1
+        states.clear()
+        st.control(pr.Action.START)  # the operator resumes: handshake again, then the next flight
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 2, 60, watch), \
+            log_tail(comp)
+        assert pr.State.STARTING in states, states
+        st.control(pr.Action.ABORT)
+        assert _until(st, lambda: comp.poll() is not None, 60), log_tail(comp)
+    finally:
+        tap.close()
+        st.close()
+    assert comp.returncode in (0, 1), log_tail(comp)
+    assert len(_events(db, "handshake")) == 2 and len(_events(db, "resume_after_override")) == 1
