@@ -54,6 +54,28 @@ def test_that_a_cosine_schedule_anneals_the_learning_rate_and_unknown_ones_are_r
         SAEFilterClassifier(label_smoothing=0.5)
 
 
+def test_that_the_key_symmetries_keep_the_keyboard_and_the_labels() -> None:
+    from companion.keys import Key
+    from companion.slips import NEIGHBOURS, same_hand
+    from training.dataset import oracle_meant
+    from training.model import KEY_SYMMETRIES
+
+    assert len(set(KEY_SYMMETRIES)) == 16 and KEY_SYMMETRIES[0] == tuple(range(6))
+    keys = list(Key)
+    for m in KEY_SYMMETRIES:
+        f = {keys[m[i]]: keys[i] for i in range(6)}  # position i of the relabelled row holds key m[i]
+        for k in keys:
+            assert f[k.opposite] == f[k].opposite and {f[n] for n in NEIGHBOURS[k]} == set(NEIGHBOURS[f[k]])
+            assert all(same_hand(k, j) == same_hand(f[k], f[j]) for j in keys)
+    d = make_dataset(400, 2)
+    clf = SAEFilterClassifier()
+    x = clf._relabel_keys(torch.from_numpy(d.X), torch.Generator().manual_seed(0)).numpy()
+    key, nxt = x[:, :6].argmax(1) + 1, np.where(x[:, 6:12].any(1), x[:, 6:12].argmax(1) + 1, 0)
+    relabelled = type(d)(x, d.y, key, nxt, d.interval_s, d.kind)
+    assert (x[:, :12].sum(1) == d.X[:, :12].sum(1)).all() and not np.array_equal(x, d.X)
+    assert np.array_equal(oracle_meant(relabelled), oracle_meant(d))
+
+
 def test_that_the_architecture_is_13_5_4_3_1(data) -> None:
     clf = SAEFilterClassifier(pretrain=False, max_epochs=1).fit(data[0].X, data[0].y)
     shapes = [tuple(layer.weight.shape) for layer in [*clf.net_.hidden, clf.net_.out]]
