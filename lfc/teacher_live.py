@@ -7,7 +7,9 @@ It watches the live LOCAL_POSITION_NED the companion forwards (converted to ENU,
 since the flight started on the vehicle's clock: the companion publishes the flight's
 start as NAMED_VALUE_FLOAT "fl_t0"), feeds `companion.teacher.SimulatedOperator`, and
 sends each press as MAV_CMD_USER_1 with a sequence number and its press time. It sends
-USER_2 start while the companion is idle (unless --no-start) and exits when the
+USER_2 start while the companion is idle, and again OVERRIDE_RESUME_S after the companion reports
+that the vehicle left OFFBOARD (here always PX4's failsafe, there is no pilot; unless --no-start),
+and exits when the
 companion reports the session done (0), or after --timeout s (1). Bad usage: 2.
 """
 from __future__ import annotations
@@ -21,6 +23,8 @@ import time
 import numpy as np
 
 from companion import protocol as pr
+
+OVERRIDE_RESUME_S = 2.0  # how long the operator looks at a takeover before it presses start
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
     view = station.view
     flight_k, t0_s, ended = 0, math.nan, True
-    last_start = -math.inf
+    last_start, overridden_since = -math.inf, math.nan
     deadline = time.monotonic() + args.timeout
     per_flight: dict[int, int] = {}
     rc = 1
@@ -84,6 +88,14 @@ def main(argv: list[str] | None = None) -> int:
                     and now - last_start > 1.0:
                 station.control(pr.Action.START)
                 last_start = now
+            if view.state == pr.State.OVERRIDDEN and not args.no_start and now - last_start > OVERRIDE_RESUME_S:
+                # the vehicle left OFFBOARD (there is no pilot here: PX4's failsafe): the operator resumes
+                overridden_since = overridden_since if math.isfinite(overridden_since) else now
+                if now - overridden_since > OVERRIDE_RESUME_S:
+                    station.control(pr.Action.START)
+                    last_start, overridden_since = now, math.nan
+            elif view.state != pr.State.OVERRIDDEN:
+                overridden_since = math.nan
             if view.state == pr.State.FLYING and view.flight != flight_k and math.isfinite(view.fl_t0_s):
                 if not ended:
                     send(op.end_flight(), flight_k)
