@@ -31,8 +31,9 @@ def test_that_a_live_session_journals_every_acknowledged_press_and_ends(system):
 
 
 @pytest.mark.xfail(reason="live sessions are not repeatable (telemetry timing moves the simulated operator's "
-                          "presses) and the teacher learns ~70 % of offline seeds at slip 0.2: measured 1 of 3 "
-                          "runs here at speed 5 (issue 2/5 notes)", strict=False)
+                          "presses, and learning is sensitive to press timing) and the teacher learns 13 of 20 "
+                          "offline seeds at slip 0.2: measured 1 of 3 runs here at speed 5 (issue 2/5 notes)",
+                   strict=False)
 def test_that_the_paper_scenario_is_learnt_with_20_percent_slips_and_the_filter_on(system):
     # `make demo`'s set-up: sitl at 5x (at 8x a loaded machine's scheduling gaps reach PX4's
     # 0.5 s offboard timeout in sim time), the teacher's default seed, up to 20 flights
