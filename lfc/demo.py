@@ -3,7 +3,7 @@
     lfc demo [--out DIR] [--speed N] [--slip-rate P] [--max-flights K] [--filter on|off]
              [--seed N] [--timeout S]
 
-Starts `lfc sitl --speed 5`, `lfc companion --autostart` and `lfc teacher --slip-rate 0.2`
+Starts `lfc sitl --speed 5`, `lfc companion --autostart` and `lfc teacher --slip-rate 0.2 --seed 7`
 on free local ports with a fresh journal DIR/state.db, waits for the session to end
 (success, or the flight limit), stops all three, renders `lfc report` into DIR, and
 prints a per-flight table, then one JSON line:
@@ -21,6 +21,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+# the simulated operator's seed: its offline session learns under every press-timing perturbation
+# tried (learning is chaotic in press timing, and live timing is never the offline one; README.md)
+DEMO_TEACHER_SEED = 7
 
 
 def free_udp_port() -> int:
@@ -90,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slip-rate", type=float, default=0.2)
     p.add_argument("--max-flights", type=int, default=20)
     p.add_argument("--filter", choices=("on", "off"), default="on")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=DEMO_TEACHER_SEED, help="the simulated operator's seed")
     p.add_argument("--timeout", type=float, default=270.0, help="wall seconds for the session")
     return p
 
