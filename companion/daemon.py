@@ -68,7 +68,7 @@ class Daemon:
         self.stats: collections.Counter = collections.Counter()  # what was taken
         self.controls: queue.Queue = queue.Queue()  # ControlRequest from the station thread
         self.first_heartbeat_s: float | None = None
-        flight_duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
+        flight_duration_s = scenario.flight_duration_s
         self.vehicle_side = Vehicle(self.vehicle, self.gcs, self.streamer, self.counters)
         self.announcer = Announcer(self.gcs, session, flight_duration_s, self.t_start)
         self.station = StationInput(self.gcs, self.vehicle_side, self.announcer, session, store, self.controls,

@@ -69,7 +69,6 @@ class PlannerSettings:
     step_tol_n: float = 2e-3  # converged when max |delta u| falls below this (N)
     cost_rtol: float = 1e-5  # ... or the predicted decrease below this times (1 + |J|)
     trust_region_n: float = 4.0  # max change of a rotor thrust per SQP step (N)
-    region_margin_m: float = 0.0  # QP keeps positions this far inside the region (start and target lie on its faces)
     vertical_margin_m: float = 1.5  # plans keep this far below the region's ceiling and above its floor (the ground)
     # the autopilot's velocity limits (PX4 MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN; sitl_mock's defaults): a plan
     # faster than the vehicle flies is not the flight flown, and the cuts would differentiate the wrong one
@@ -112,9 +111,7 @@ class PlanResult:
 
 def _lower_cost(plan: PlanResult, cold: PlanResult) -> PlanResult:
     """The cold-restarted plan where it converged to a lower cost, or the first is not finite."""
-    if cold.ok and (cold.cost < plan.cost or not math.isfinite(plan.cost)) or not math.isfinite(plan.cost):
-        return cold
-    return plan
+    return cold if not math.isfinite(plan.cost) or (cold.ok and cold.cost < plan.cost) else plan
 
 
 class Planner:

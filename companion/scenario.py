@@ -90,6 +90,11 @@ class Scenario:
     terminal_weights: dict[str, float]
     gates: tuple[Gate, ...]
 
+    @property
+    def flight_duration_s(self) -> float:
+        """How long a flight lasts: the plan's T + 1 steps of dt_s."""
+        return (self.horizon_steps + 1) * self.dt_s
+
     def check(self, pos_enu_m: np.ndarray, substeps: int = 10) -> GateCheck:
         """Success test on a sampled trajectory (N, 3); segments are densified linearly
         (`substeps` per sample interval) so that a fast pass cannot jump over a slab."""

@@ -28,6 +28,7 @@ from companion.corrections import GCS_LOST_S, FlightWindow, StationInput
 from companion.link import mavlink
 from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return_waypoints, RETURN_SPEED_M_S,
                                 TAKEOFF_SPEED_M_S)
+from companion.scenario import GateCheck
 from companion.store import Store
 from companion.update import Update
 from companion.vehicle import OFFBOARD_CUSTOM_MODE, PilotOverride, Vehicle, VehicleLost, override_of
@@ -87,7 +88,7 @@ class TeachingLoop:
             while not self.station.started:
                 if self.stop.wait(0.1):
                     return 0
-                self._drain_idle_controls()
+                self._poll_controls()
             ending = self._teach(k)
             if ending is Ending.RETURN and not self.fly_return_safely():
                 ending = Ending.PILOT
@@ -104,12 +105,6 @@ class TeachingLoop:
             return 0 if self.success else 1
         self.stop.wait()
         return 0
-
-    def _drain_idle_controls(self) -> None:
-        try:
-            self._poll_controls(False)
-        except SessionEnded:
-            raise
 
     def fly_return_safely(self) -> bool:
         """The way back to the start, unless the vehicle is lost; False if the pilot took over on
@@ -142,9 +137,10 @@ class TeachingLoop:
                         self.update.relearn()
                     if not self.station.alive() and not self.args.no_gcs_required:
                         self.hold_for_station()
-                    _, chk = self.fly_flight(k)
-                    plan_chk = self.session.check(self.session.plan)
-                    self.success = chk.success if self.args.success == "flown" else plan_chk.success
+                    chk = self.fly_flight(k)
+                    if self.args.success == "plan":
+                        chk = self.session.check(self.session.plan)
+                    self.success = chk.success
                     if self.success:  # its presses are journaled but no longer taught
                         self.store.decide_flight(k, [(p.seq, "ignored", None, None, None)
                                                      for p in self.store.presses(flight=k)], [],
@@ -188,7 +184,7 @@ class TeachingLoop:
         while not self.vehicle.alive():
             if self.stop.wait(0.2):
                 raise SessionEnded(pr.Action.ABORT)
-            self._poll_controls(False)
+            self._poll_controls()
         self.vehicle.flown.clear()
         self.vehicle.rebooted = False
         then = "re-handshake" if self.station.started else "waiting for start (pilot override)"
@@ -239,7 +235,7 @@ class TeachingLoop:
         while not self.station.started:
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
-            self._poll_controls(False)
+            self._poll_controls()
             if self.finish_requested:
                 self.store.event("finish_after_override", "the vehicle stays the pilot's: no return, no landing")
                 return False
@@ -266,11 +262,11 @@ class TeachingLoop:
 
     def _at_start_ready(self) -> bool:
         vs = self.vehicle.status
-        return bool(vs and vs.armed and vs.custom_mode == OFFBOARD_CUSTOM_MODE and self.streamer.reference is not None
-                    and self.vehicle.alive())
+        return (vs is not None and override_of(vs, -math.inf) is None and self.streamer.reference is not None
+                and self.vehicle.alive())
 
     # ------------------------------------------------------------------ waiting
-    def _poll_controls(self, during_flight: bool) -> None:
+    def _poll_controls(self) -> None:
         """Apply queued controls; abort raises at once, finish is remembered (ends after this flight)."""
         while True:
             try:
@@ -290,7 +286,7 @@ class TeachingLoop:
         while True:
             if self.stop.is_set():
                 raise SessionEnded(pr.Action.ABORT)
-            self._poll_controls(True)
+            self._poll_controls()
             self.check_override()
             now = time.monotonic()
             if (self.vehicle.time_s() >= until_s and now - wall0 >= wall_min_s
@@ -358,8 +354,8 @@ class TeachingLoop:
         self.streamer.set_reference(ref)
         self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
 
-    def fly_flight(self, k: int) -> tuple[np.ndarray, object]:
-        """Fly the plan of theta_k; returns the flown positions during the flight and its gate check."""
+    def fly_flight(self, k: int) -> GateCheck:
+        """Fly the plan of theta_k; the gate check of the positions flown (journaled with them)."""
         self.check_override()  # the pilot may have taken over since the last wait
         out = self.announcer
         plan = self.session.plan
@@ -379,17 +375,17 @@ class TeachingLoop:
         self.wait_vehicle(end_s + PRESS_GRACE_S, wall_min_s=0.0)
         wall_end = time.monotonic()
         while time.monotonic() - wall_end < PRESS_GRACE_WALL_S:
-            self._poll_controls(True)
+            self._poll_controls()
             time.sleep(0.01)
         with self.station.press_lock:
             self.station.window = FlightWindow(k, t0_ms, out.flight_duration_s, False)
         flown = np.array([p for t, p in list(self.vehicle.flown) if t0_ms <= t <= end_s * 1e3 + 1e-6], dtype=float)
-        chk = self.scenario.check(flown) if len(flown) >= 2 else self.scenario.check(np.zeros((0, 3)))
+        chk = self.scenario.check(flown)  # fewer than 2 samples: nothing passed
         self.store.end_flight(k, "flown", flown, chk.gates_passed, chk.landing_error_m, chk.success)
         self.open_flight = None
         out.say(SEV_INFO, f"flight {k}: gates {''.join('Y' if g else 'n' for g in chk.gates_passed)} "
                           f"land {chk.landing_error_m:.2f} m")
-        return flown, chk
+        return chk
 
     def land(self) -> None:
         """MAV_CMD_NAV_LAND where the vehicle is; wait until it reports landed."""

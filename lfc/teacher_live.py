@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lfc teacher: error: {err}", file=sys.stderr)
         return 2
     op = SimulatedOperator(scenario, model=OperatorModel(slip_rate=args.slip_rate), seed=args.seed)
-    duration_s = (scenario.horizon_steps + 1) * scenario.dt_s
+    duration_s = scenario.flight_duration_s
     view = station.view
     flight_k, t0_s, ended = 0, math.nan, True
     last_start, overridden_since = -math.inf, math.nan

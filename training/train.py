@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training.dataset import DataModel, DatasetConfig, split_indices
+from training.dataset import DataModel, Dataset, DatasetConfig, split_indices
 from training.export import parity, write_onnx
 from training.metrics import fit_threshold, split_metrics, threshold_accuracy
 from training.model import SAEFilterClassifier
@@ -25,21 +25,28 @@ def seed_streams(seed: int) -> dict[str, int]:
     return {"data": int(data), "split": int(split), "fresh": int(fresh), "net": int(net)}
 
 
+def seeded_splits(seed: int, n: int = 288, config: DatasetConfig | None = None) -> dict[str, Dataset]:
+    """The data set of `lfc train --seed seed` split 70/15/15 (stratified by label): train, val, test."""
+    streams = seed_streams(seed)
+    data = DataModel(config or DatasetConfig(), streams["data"]).sample(n)
+    idx = split_indices(n, streams["split"], stratify=data.y)
+    return {k: data.subset(v) for k, v in zip(("train", "val", "test"), idx)}
+
+
 def train_filter(seed: int = 0, n: int = 288, out: str | Path | None = None, png: str | Path | None = None,
                  n_fresh: int = 10_000, config: DatasetConfig | None = None,
                  classifier: SAEFilterClassifier | None = None) -> dict:
     """Train, evaluate and (if out) export the filter; returns the `lfc train --json` object."""
     streams = seed_streams(seed)
     config = config or DatasetConfig()
-    data = DataModel(config, streams["data"]).sample(n)
-    idx = dict(zip(("train", "val", "test"), split_indices(n, streams["split"], stratify=data.y)))
-    parts = {k: data.subset(v) for k, v in idx.items()}
+    parts = seeded_splits(seed, n, config)
     fresh = DataModel(config, streams["fresh"]).sample(n_fresh)
     clf = classifier or SAEFilterClassifier(random_state=streams["net"])
     clf.fit(parts["train"].X, parts["train"].y, {k: (parts[k].X, parts[k].y) for k in ("val", "test")})
-    result: dict = {k: split_metrics(p.y, clf.predict_proba(p.X)) for k, p in {**parts, "fresh": fresh}.items()}
+    result: dict = {}
     for k, p in {**parts, "fresh": fresh}.items():
-        result[k]["ceiling"] = p.ceiling()  # the best any filter can do here: training/dataset.py
+        # with the best accuracy any filter can reach on the samples (training/dataset.py)
+        result[k] = {**split_metrics(p.y, clf.predict_proba(p.X)), "ceiling": p.ceiling()}
     tau = fit_threshold(parts["train"].interval_s, parts["train"].y)
     result["threshold_baseline"] = {
         "threshold_s": tau,

@@ -14,19 +14,21 @@ Prints one JSON line: errors per seed on the tuning set and on validation, and t
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from multiprocessing import Pool
 
 import numpy as np
 
-from training.dataset import DataModel, Dataset, DatasetConfig, split_indices
+from training.dataset import DataModel, Dataset, DatasetConfig
 from training.model import SAEFilterClassifier
-from training.train import seed_streams
+from training.train import seed_streams, seeded_splits
 
 TUNE_SEED = 0x74756E65  # "tune"
 N_TUNE = 20_000
 
 
+@functools.lru_cache(maxsize=1)
 def tuning_set(n: int = N_TUNE) -> Dataset:
     """The tuning samples (ceiling 0.9939 at the default size: 122 uncorrected slips)."""
     return DataModel(DatasetConfig(), TUNE_SEED).sample(n)
@@ -37,9 +39,8 @@ def score_seed(seed: int, kwargs: dict) -> dict:
     streams = seed_streams(seed)
     if TUNE_SEED in streams.values():
         raise ValueError(f"seed {seed} uses the tuning seed {TUNE_SEED}")
-    config = DatasetConfig()
-    data = DataModel(config, streams["data"]).sample(config.n_samples)
-    train, val, _ = (data.subset(i) for i in split_indices(len(data), streams["split"], stratify=data.y))
+    parts = seeded_splits(seed, DatasetConfig().n_samples)
+    train, val = parts["train"], parts["val"]
     clf = SAEFilterClassifier(random_state=streams["net"], **kwargs).fit(train.X, train.y)
     tune = tuning_set()
     errors = {name: int((clf.predict(d.X) != (d.y == 1)).sum()) for name, d in (("tune", tune), ("val", val))}

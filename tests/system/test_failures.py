@@ -9,6 +9,7 @@ import pytest
 
 from companion import protocol as pr
 from companion.link import mavlink
+from companion.offboard import ned_to_enu
 from lfc.bench_companion import SetpointTap
 from lfc.station import Station
 from tests.system.conftest import log_tail
@@ -17,7 +18,6 @@ pytestmark = pytest.mark.system
 
 START_ENU_M = (-16.0, 0.0, 4.0)  # scenarios/paper.toml
 POSCTL = 0x00030000  # PX4 custom_mode (PX4-NOTES.md)
-MAV_CMD_DO_SET_MODE = 176
 
 
 def _until(station, cond, timeout_s, on_msg=None):
@@ -32,7 +32,7 @@ def _until(station, cond, timeout_s, on_msg=None):
 
 
 def _enu(pos_ned_msg):
-    return pos_ned_msg.y, pos_ned_msg.x, -pos_ned_msg.z
+    return tuple(ned_to_enu((pos_ned_msg.x, pos_ned_msg.y, pos_ned_msg.z)))
 
 
 def _near_start(station, tol_m=1.0):
@@ -176,7 +176,7 @@ def test_that_a_pilot_override_mid_flight_wins_and_only_the_operators_start_flie
         seq = _press_in_flight_1(st, comp)  # a press of the flight the pilot will cut short
         _until(st, lambda: False, 0.5)  # well into the flight (it starts 0.3 s of vehicle time after the announcement)
         # the pilot at the ground station switches to POSCTL (through the companion's router, as with QGC)
-        st.ep.send(mavlink.MAVLink_command_long_message(1, 1, MAV_CMD_DO_SET_MODE, 0, 129, 3, 0, 0, 0, 0, 0))
+        st.ep.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 129, 3, 0, 0, 0, 0, 0))
         assert _until(st, lambda: st.view.state == pr.State.OVERRIDDEN, 10, watch), log_tail(comp)
         assert _until(st, lambda: any(t.startswith("pilot took over (POSCTL)") for t in st.texts), 2, watch), st.texts
         t_over, t_over_wall, n_texts = time.monotonic(), time.time(), len(st.texts)
