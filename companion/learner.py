@@ -4,7 +4,12 @@ The hypothesis set is Omega_k = Omega_0 (a box, eq. 13-15) intersected with ever
 taught so far; the next weights theta_{k+1} are the centre of its maximum-volume
 inscribed ellipsoid, and that ellipsoid's volume is the learner's uncertainty. A cut
 that would leave Omega_k empty contradicts what was taught before: it is rejected with
-a reason, never applied. `undo` removes the last applied cut; `reset` returns to Omega_0.
+a reason, never applied. So is a cut that bounds only the effort weight (its normal within
+arccos(max_effort_cosine) of the |u|^2 feature's axis): a climb or descend press in the last
+few tenths of a second of a flight, where u_t hardly moves the positions any more, so its
+eq. 6 half-space says how costly thrust is and nothing about where to fly (measured: with
+such cuts applied, an early one often pins the effort weight and blocks the task; see
+README.md, "Late presses"). `undo` removes the last applied cut; `reset` returns to Omega_0.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from companion.hyperplane import Hyperplane
 from companion.mve import Ellipsoid, MVEError, chebyshev_centre, mve
 
 MIN_INTERIOR_RADIUS = 1e-9  # a polytope whose largest ball is smaller than this counts as empty
+MAX_EFFORT_COSINE = 0.9  # a cut whose unit normal has |n . e_effort| >= this bounds only the effort weight
 
 
 @dataclass(frozen=True)
@@ -31,8 +37,10 @@ class CutOutcome:
 class Learner:
     """Omega_k as cuts on top of Omega_0; theta_k as the MVE centre."""
 
-    def __init__(self, family: CostFamily):
+    def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE):
         self.family = family
+        self.max_effort_cosine = max_effort_cosine  # > 1: every cut is applied
+        self._effort_axis = family.effort / np.linalg.norm(family.effort)
         r = family.dim
         self._box_h = np.vstack([np.eye(r), -np.eye(r)])
         self._box_b = np.concatenate([family.omega0_hi, -family.omega0_lo])
@@ -71,6 +79,8 @@ class Learner:
         if cut.normal.shape != (self.family.dim,) or not (
                 np.all(np.isfinite(cut.normal)) and np.isfinite(cut.offset)):
             return CutOutcome(cut, False, "malformed cut (wrong dimension or not finite)")
+        if abs(float(cut.normal @ self._effort_axis)) >= self.max_effort_cosine * np.linalg.norm(cut.normal):
+            return CutOutcome(cut, False, "late: bounds only the effort weight")
         h, b = self.polytope()
         h, b = np.vstack([h, cut.normal]), np.append(b, cut.offset)
         try:

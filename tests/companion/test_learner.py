@@ -130,3 +130,33 @@ def test_that_restore_rebuilds_the_same_theta_from_the_cuts():
     outcomes = fresh.restore(cuts)
     assert all(o.accepted for o in outcomes)
     np.testing.assert_allclose(fresh.theta, theta, atol=1e-12)
+
+
+@pytest.mark.parametrize("cost", ["4d", "7d"])
+def test_that_a_cut_bounding_only_the_effort_weight_is_rejected_and_others_are_applied(cost):
+    learner = Learner(cost_family(cost))
+    effort = learner.family.effort / np.linalg.norm(learner.family.effort)
+    other = np.roll(effort, 1)  # a task weight's axis
+    theta0 = learner.theta
+    along = learner.add_cut(_cut(effort + 0.3 * other, float((effort + 0.3 * other) @ theta0)))  # cos 0.96
+    assert not along.accepted and "effort" in along.reason
+    assert learner.cuts == []
+    np.testing.assert_array_equal(learner.theta, theta0)
+    mixed = learner.add_cut(_cut(effort + other, float((effort + other) @ theta0)))  # cos 0.71
+    assert mixed.accepted
+    everything = Learner(cost_family(cost), max_effort_cosine=1.01)
+    assert everything.add_cut(_cut(effort, float(effort @ theta0))).accepted
+
+
+def test_that_a_climb_press_at_the_end_of_a_flight_bounds_only_the_effort_weight():
+    """Along the first plan, UP at the last control changes the positions by almost nothing
+    (only x_{T+1}), so its cut is (nearly) theta_4 <= c: rejected. UP mid-flight is applied."""
+    planner = Planner(load_scenario("paper"), "4d")
+    plan = planner.solve(cost_family("4d").omega0_centre)
+    g_mat, g_vec = planner.control_gradient(plan)
+    learner = Learner(planner.family)
+    last = correction_cut(g_mat, g_vec, [(planner.horizon, Key.UP.direction)], through=plan.theta)
+    assert abs(last.normal[3]) > 0.99
+    assert not learner.add_cut(last).accepted
+    mid = correction_cut(g_mat, g_vec, [(25, Key.UP.direction)], through=plan.theta)
+    assert learner.add_cut(mid).accepted
