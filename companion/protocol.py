@@ -10,7 +10,7 @@ Nothing here touches a socket; `companion.link` does the wire, `companion.daemon
         param4 flight number k the press is meant for (NaN or 0: the current flight)
     COMMAND_LONG MAV_CMD_USER_2 (31011) -> companion: session control
         param1 1 start, 2 undo the last correction, 3 reset to Omega_0, 4 finish, 5 abort
-        (start also resumes after a pilot override: State.OVERRIDDEN)
+        (start also resumes after a pilot override or a refused handshake: State.OVERRIDDEN)
     COMMAND_ACK: result ACCEPTED (0) once journaled, DENIED (2) with `progress` = a
         DenyReason code, UNSUPPORTED (3) for other commands; result_param2 echoes param2.
 """
@@ -69,7 +69,9 @@ class State(enum.IntEnum):
     LANDING = 5
     DONE = 6
     HOLDING = 7  # at the start, waiting (ground station lost, or vehicle re-handshake)
-    OVERRIDDEN = 8  # the pilot or a PX4 failsafe took the vehicle (not OFFBOARD, or disarmed): waiting for start
+    # the pilot or a PX4 failsafe took the vehicle (not OFFBOARD, or disarmed), or PX4 refused the
+    # handshake: waiting for start
+    OVERRIDDEN = 8
 
 
 @dataclass(frozen=True)

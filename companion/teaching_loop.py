@@ -9,7 +9,9 @@ lost or rebooted vehicle stops the stream, ends the flight cut short "interrupte
 its presses, waits for telemetry and re-handshakes. A pilot override (the vehicle, still alive,
 leaves OFFBOARD or is disarmed: RC or GCS mode switch, PX4 failsafe) wins: the flight cut short
 is ended the same way, and the companion sends no mode change or arm command until the operator
-starts again (`on_pilot_override`). Runs on the main thread; it reads the vehicle's snapshots and
+starts again (`on_pilot_override`). So does a refused handshake (PX4 denies OFFBOARD or arming,
+or still rejects it temporarily after HANDSHAKE_TRIES warm-ups): the companion does not ask again
+by itself. Runs on the main thread; it reads the vehicle's snapshots and
 the controls queue, and replaces the press window whole.
 """
 from __future__ import annotations
@@ -31,12 +33,14 @@ from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return
 from companion.scenario import GateCheck
 from companion.store import Store
 from companion.update import Update
-from companion.vehicle import OFFBOARD_CUSTOM_MODE, PilotOverride, Vehicle, VehicleLost, override_of
+from companion.vehicle import (OFFBOARD_CUSTOM_MODE, HandshakeRefused, PilotOverride, Vehicle, VehicleLost,
+                               override_of)
 
 FLIGHT_LEAD_S = 0.3  # vehicle time between announcing a flight and its start
 PRESS_GRACE_S = 0.6  # vehicle time after a flight's end during which its presses are still taken
 PRESS_GRACE_WALL_S = 0.3  # ... and at least this much wall time
 STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (PX4: ~1 s)
+HANDSHAKE_TRIES = 3  # answers TEMPORARILY_REJECTED before a handshake command counts as refused
 SETTLE_TOL_M = 0.5
 
 
@@ -154,7 +158,7 @@ class TeachingLoop:
                     self.fly_return()
             except VehicleLost as err:
                 k = self.on_vehicle_lost(err, k)
-            except PilotOverride as err:
+            except (PilotOverride, HandshakeRefused) as err:
                 k = self.on_pilot_override(err, k)
             except SessionEnded as end:
                 if end.action == pr.Action.ABORT:
@@ -204,7 +208,7 @@ class TeachingLoop:
             k = cut_short + 1
         return k
 
-    def on_pilot_override(self, err: PilotOverride, k: int) -> int:
+    def on_pilot_override(self, err: PilotOverride | HandshakeRefused, k: int) -> int:
         """The vehicle left OFFBOARD or was disarmed (RC or GCS mode switch, PX4 failsafe): PX4's
         rule is that the pilot wins, so the companion stops what it flew at once and never fights
         it. A flight cut short is ended "interrupted" and its presses decided (as on a vehicle
@@ -216,13 +220,17 @@ class TeachingLoop:
         OFFBOARD (`_hold_here`): PX4 applies offboard setpoints only in OFFBOARD, so outside it
         they are ignored, and a live stream is what lets the pilot switch back to OFFBOARD (PX4
         refuses OFFBOARD without one); the vehicle then holds where the pilot left it, not where
-        the override began. Returns the next flight."""
+        the override began. A refused handshake (HandshakeRefused) is handled the same way: the
+        autopilot keeps the vehicle until the operator's start asks again. Returns the next flight."""
         flight = self.open_flight
         self.guard_since = None
         self.station.started = False  # the operator's USER_2 start is needed to fly again
-        self.store.event("pilot_override", f"{err}" + (f"; flight {flight} interrupted" if flight is not None
-                                                        else f"; in state {self.announcer.state.name.lower()}"))
-        self.announcer.say(SEV_WARNING, f"pilot took over ({err}): start resumes"[:50])
+        refused = isinstance(err, HandshakeRefused)
+        self.store.event("handshake_refused" if refused else "pilot_override",
+                         f"{err}" + (f"; flight {flight} interrupted" if flight is not None
+                                     else f"; in state {self.announcer.state.name.lower()}"))
+        self.announcer.say(SEV_WARNING, (f"{err}: start retries" if refused
+                                         else f"pilot took over ({err}): start resumes")[:50])
         self.announcer.set_state(pr.State.OVERRIDDEN)
         self._hold_here()
         return self._end_cut_short(k)
@@ -316,13 +324,9 @@ class TeachingLoop:
         self.wait_vehicle(t + STREAM_WARMUP_S)
         vs = self.vehicle.status
         if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:
-            result = self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, 1 | (128 if vs and vs.armed else 0), 6, 0)
-            if result != pr.ACCEPTED:
-                raise VehicleLost(f"OFFBOARD refused (result {result})")
+            self._handshake_command("OFFBOARD", mavlink.MAV_CMD_DO_SET_MODE, 1 | (128 if vs and vs.armed else 0), 6, 0)
         if not (self.vehicle.status and self.vehicle.status.armed):
-            result = self.vehicle.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            if result != pr.ACCEPTED:
-                raise VehicleLost(f"arming refused (result {result})")
+            self._handshake_command("arming", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.guard_since = time.monotonic()  # heartbeats from now on show what its answers did
         start = self.scenario.start_pos_enu_m
         waypoints, speed = self._to_start(self.vehicle.snapshot.pos_enu_m)
@@ -330,6 +334,21 @@ class TeachingLoop:
         self.streamer.set_reference(ref)
         self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
         self.store.event("handshake", "offboard, armed, at start")
+
+    def _handshake_command(self, what: str, command: int, *params: float) -> None:
+        """Send one handshake command until PX4 accepts it. TEMPORARILY_REJECTED (the stream is not
+        old enough yet) streams another warm-up and asks again, HANDSHAKE_TRIES times in all; no
+        answer is a lost vehicle (VehicleLost); any other answer is a refusal (HandshakeRefused)."""
+        for _ in range(HANDSHAKE_TRIES):
+            result = self.vehicle.command(command, *params)
+            if result == pr.ACCEPTED:
+                return
+            if result < 0:
+                raise VehicleLost(f"{what}: no answer")
+            if result != pr.TEMPORARILY_REJECTED:
+                break
+            self.wait_vehicle(self.vehicle.time_s() + STREAM_WARMUP_S)
+        raise HandshakeRefused(f"{what} refused ({result})")
 
     def _to_start(self, here) -> tuple[list, float]:
         """Waypoints and speed from `here` to the start: up to the start's height, then straight

@@ -36,6 +36,11 @@ class PilotOverride(RuntimeError):
     pilot (RC or a GCS) or a PX4 failsafe took over. The message says what it reports now."""
 
 
+class HandshakeRefused(RuntimeError):
+    """PX4 refused the handshake's OFFBOARD or arm command (denied, unsupported, failed, or still
+    temporarily rejected after the retries): the autopilot keeps the vehicle, as after an override."""
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """What the vehicle's HEARTBEAT and EXTENDED_SYS_STATE last said (replaced whole):

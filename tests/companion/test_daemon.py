@@ -2,6 +2,7 @@
 handling of planner failures (keep the flown plan, tell the station) and of a pilot override (end the
 flight cut short, command nothing, wait for the operator's start)."""
 import math
+import re
 import subprocess
 import sys
 import time
@@ -236,3 +237,41 @@ def test_that_while_overridden_a_press_is_denied_start_resumes_and_finish_leaves
     _from_station(daemon, pr.MAV_CMD_USER_2, int(pr.Action.FINISH))
     assert loop.hold_for_operator() is False  # the session ends; no return, no landing
     assert loop.finish_requested and len(daemon.store.events("finish_after_override")) == 1
+
+
+@pytest.mark.parametrize("mode_answers, arm_answers, outcome", [
+    ([pr.TEMPORARILY_REJECTED, pr.TEMPORARILY_REJECTED, pr.ACCEPTED], [pr.ACCEPTED], None),
+    ([pr.DENIED], [], "OFFBOARD refused (2)"),
+    ([pr.TEMPORARILY_REJECTED] * 3, [], "OFFBOARD refused (1)"),
+    ([pr.ACCEPTED], [pr.DENIED], "arming refused (2)"),
+    ([-1], [], "no answer"),
+])
+def test_that_the_handshake_asks_again_only_while_px4_rejects_it_temporarily(daemon_and_station, mode_answers,
+                                                                             arm_answers, outcome):
+    from companion.link import mavlink
+    from companion.offboard import VehicleSnapshot
+    from companion.vehicle import HandshakeRefused, VehicleLost, VehicleStatus
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    answers = {mavlink.MAV_CMD_DO_SET_MODE: list(mode_answers), mavlink.MAV_CMD_COMPONENT_ARM_DISARM: list(arm_answers)}
+    sent = []
+    vehicle.command = lambda command, *p, **kw: sent.append(command) or answers[command].pop(0)
+    vehicle.snapshot = VehicleSnapshot(9000, tuple(daemon.scenario.start_pos_enu_m), (0.0, 0.0, 0.0), time.monotonic() + 60)
+    vehicle.status = VehicleStatus(False, 0x00030000, 1, time.monotonic())  # POSCTL, disarmed, on the ground
+    loop.wait_vehicle = lambda *a, **kw: True  # vehicle time is not simulated here
+    if outcome is None:
+        loop.handshake()
+        assert sent == [mavlink.MAV_CMD_DO_SET_MODE] * 3 + [mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert len(daemon.store.events("handshake")) == 1
+        return
+    with pytest.raises(VehicleLost if outcome == "no answer" else HandshakeRefused, match=re.escape(outcome)) as err:
+        loop.handshake()
+    assert all(not a for a in answers.values())  # asked exactly as often as scripted: no further tries
+    if outcome == "no answer":
+        return
+    daemon.station.started = True
+    assert loop.on_pilot_override(err.value, 1) == 1  # no flight was open
+    assert not daemon.station.started  # the operator's start asks again, not the companion
+    assert [t for _, _, t in daemon.store.events("handshake_refused")] == [f"{outcome}; in state starting"]
+    assert any(t.startswith(f"{outcome}: start retries") for t in _texts(station))
