@@ -40,11 +40,13 @@ def test_that_telemetry_rates_are_nominal_in_sim_time_and_scale_with_speed(speed
         seen = {k: [] for k in ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "HEARTBEAT",
                                 "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE")}
         wall0 = time.monotonic()
+        t_last_s = client.vehicle_time_s()
         while time.monotonic() - wall0 < 3.0:
-            for msg in client.recv(0.05):
-                if msg.get_type() in seen:  # sim time: the message's own stamp, else the vehicle's clock
-                    t_sim = msg.time_boot_ms * 1e-3 if hasattr(msg, "time_boot_ms") else client.vehicle_time_s()
-                    seen[msg.get_type()].append((time.monotonic(), t_sim))
+            for msg in client.recv(0.05):  # a batch: under load it spans many samples
+                if hasattr(msg, "time_boot_ms"):
+                    t_last_s = msg.time_boot_ms * 1e-3
+                if msg.get_type() in seen:  # sim time: the message's own stamp, else the last one before it
+                    seen[msg.get_type()].append((time.monotonic(), t_last_s))
         nominal = {"LOCAL_POSITION_NED": 50, "ATTITUDE": 50, "ATTITUDE_QUATERNION": 50,
                    "GLOBAL_POSITION_INT": 10, "EXTENDED_SYS_STATE": 5}
         for kind, hz in nominal.items():
