@@ -7,14 +7,18 @@ Persistence). Tables:
   schema_version(version)                          SCHEMA_VERSION
   meta(key, value)                                 scenario, cost, filter, created
   flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, t0_boot_ms,
-          started_wall, ended_wall, outcome, flown, gates_passed, landing_error_m, success)
+          started_wall, ended_wall, outcome, flown, gates_passed, landing_error_m, success,
+          decided_wall)
   presses(id, seq, flight, key, t_s, step, rx_wall, rx_boot_ms, src_system, src_component,
           verdict, probability, next_key, interval_s, decided_wall)
   cuts(id, flight, normal, offset, steps, theta_at, active, reason, made_wall)
   events(id, wall, kind, text)
 
 Arrays are JSON (small: a plan is 52 x 13 floats). Resume: `active_cuts()` in order
-rebuild Omega_k; the last flight row without an outcome is the interrupted flight.
+rebuild Omega_k; the last flight row not decided (decided_wall NULL) is decided on resume, and
+one without an outcome is the interrupted flight. A flight's outcome says how it ended ("flown"
+or "interrupted") and stays so once its presses are decided (version 1 overwrote it with
+"decided"; opening a version-1 file migrates it, keeping "decided" where the end is unknown).
 """
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ import numpy as np
 
 from companion.hyperplane import Hyperplane
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS schema_version(version INTEGER NOT NULL);
@@ -38,7 +42,7 @@ CREATE TABLE IF NOT EXISTS flights(
     k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
     plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER,
     started_wall REAL, ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT,
-    landing_error_m REAL, success INTEGER);
+    landing_error_m REAL, success INTEGER, decided_wall REAL);
 CREATE TABLE IF NOT EXISTS presses(
     id INTEGER PRIMARY KEY AUTOINCREMENT, seq INTEGER NOT NULL UNIQUE, flight INTEGER NOT NULL,
     key INTEGER NOT NULL, t_s REAL NOT NULL, step INTEGER NOT NULL, rx_wall REAL NOT NULL,
@@ -87,6 +91,7 @@ class FlightRow:
     gates_passed: list | None
     landing_error_m: float | None
     success: bool | None
+    decided: bool = False  # its presses have verdicts and its cuts are made
 
 
 def _arr(text):
@@ -109,11 +114,20 @@ class Store:
             row = self.db.execute("SELECT version FROM schema_version").fetchone()
             if row is None:
                 self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
+            elif row[0] == 1:
+                self._migrate_from_1()
             elif row[0] != SCHEMA_VERSION:
                 raise StoreError(f"state file {self.path}: schema version {row[0]}, this companion "
                                  f"reads version {SCHEMA_VERSION}")
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
+
+    def _migrate_from_1(self) -> None:
+        """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight."""
+        with self.lock, self.db:
+            self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
+            self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
+            self.db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
 
     def _write(self, sql: str, args=()) -> sqlite3.Cursor:
         try:
@@ -162,10 +176,11 @@ class Store:
 
     def flights(self) -> list[FlightRow]:
         rows = self.db.execute("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
-                               "flown, gates_passed, landing_error_m, success FROM flights ORDER BY k").fetchall()
+                               "flown, gates_passed, landing_error_m, success, decided_wall FROM flights "
+                               "ORDER BY k").fetchall()
         return [FlightRow(r[0], json.loads(r[1]), r[2], r[3], r[4], _arr(r[5]), _arr(r[6]), r[7], r[8], _arr(r[9]),
                           None if r[10] is None else json.loads(r[10]), r[11],
-                          None if r[12] is None else bool(r[12])) for r in rows]
+                          None if r[12] is None else bool(r[12]), r[13] is not None) for r in rows]
 
     # --- presses ----------------------------------------------------------------------
     def add_press(self, seq: int, flight: int, key: int, t_s: float, step: int, rx_boot_ms: int | None,
@@ -197,7 +212,8 @@ class Store:
     def decide_flight(self, k: int, verdicts: list[tuple[int, str, float, int | None, float | None]],
                       cuts: list[tuple[Hyperplane, bool, str]], theta_at) -> None:
         """One transaction: each press's verdict (seq, "accepted" | "rejected", probability,
-        next_key, interval_s), the flight's cuts (hyperplane, applied?, reason), outcome "decided"."""
+        next_key, interval_s), the flight's cuts (hyperplane, applied?, reason), the flight decided
+        (its outcome, "flown" or "interrupted", stays)."""
         now = time.time()
         rows = [(k, json.dumps(h.normal.tolist()), float(h.offset), json.dumps(list(map(int, h.steps))),
                  json.dumps([float(v) for v in theta_at]), int(ok), reason, now) for h, ok, reason in cuts]
@@ -208,7 +224,7 @@ class Store:
                                     [(v, p, nk, iv, now, s) for s, v, p, nk, iv in verdicts])
                 self.db.executemany("INSERT INTO cuts(flight, normal, offset, steps, theta_at, active, reason, "
                                     "made_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?)", rows)
-                self.db.execute("UPDATE flights SET outcome = 'decided' WHERE k = ?", (k,))
+                self.db.execute("UPDATE flights SET decided_wall = ? WHERE k = ?", (now, k))
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
 

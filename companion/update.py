@@ -140,7 +140,7 @@ class Update:
                                    f"outcome={last.outcome}")
         self.announcer.say(SEV_NOTICE, f"resumed: {len(self.session.learner.cuts)} cuts, flight {last.k}")
         self.announcer.flight_k = last.k
-        if last.outcome != "decided" and last.plan_x is not None:
+        if not last.decided and last.plan_x is not None:
             # the interrupted flight: decide its journaled presses on the plan it flew
             self.session.plan = PlanResult(np.array(last.theta), last.plan_x, last.plan_u, math.nan, True,
                                            "journaled", 0, "", math.nan, 0.0)

@@ -115,7 +115,7 @@ def test_that_a_planner_exception_keeps_the_flown_plan_journals_the_cuts_and_tel
     store = daemon.store
     assert [k for _, k, _ in store.events("planner_failure")] == ["planner_failure"]
     assert len(store.active_cuts()) == len(session.learner.cuts) == 1  # memory and journal agree
-    assert store.flights()[0].outcome == "decided"
+    assert store.flights()[0].decided
     assert store.presses(flight=1)[0].verdict == "accepted"
 
 
@@ -204,7 +204,7 @@ def test_that_a_pilot_override_mid_flight_ends_it_interrupted_and_commands_the_v
     assert loop.on_pilot_override(err.value, 1) == 2
     assert commands == []  # no DO_SET_MODE, no arm
     flight = store.flights()[0]
-    assert flight.flown is None and flight.success is False  # ended "interrupted", then decided
+    assert (flight.outcome, flight.flown, flight.success, flight.decided) == ("interrupted", None, False, True)
     assert store.presses(flight=1)[0].verdict == "accepted"
     assert [t for _, _, t in store.events("pilot_override")] == ["POSCTL; flight 1 interrupted"]
     assert loop.open_flight is None and loop.guard_since is None and not daemon.station.window.open

@@ -31,7 +31,7 @@ def test_that_a_decided_flight_rebuilds_the_same_cuts_after_reopening(tmp_path):
     s = Store(tmp_path / "s.db")
     cuts = s.active_cuts()
     assert len(cuts) == 1 and np.allclose(cuts[0].normal, h.normal) and cuts[0].steps == (10,)
-    assert s.flights()[0].outcome == "decided" and s.press(1).verdict == "accepted"
+    assert s.flights()[0].decided and s.press(1).verdict == "accepted"
     assert s.undo_cut() and not s.undo_cut() and s.active_cuts() == []
     assert s.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     s.close()
@@ -46,3 +46,32 @@ def test_that_another_schema_version_is_refused(tmp_path):
     db.close()
     with pytest.raises(StoreError, match="schema version"):
         Store(path)
+
+
+def test_that_deciding_a_flight_keeps_how_it_ended(tmp_path):
+    s = Store(tmp_path / "s.db")
+    for k, outcome in ((1, "flown"), (2, "interrupted")):
+        s.begin_flight(k, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+        s.end_flight(k, outcome, None, None, None, False)
+    s.decide_flight(2, [], [], [0, 0, 0, 0.25])
+    assert [(f.outcome, f.decided) for f in s.flights()] == [("flown", False), ("interrupted", True)]
+    s.close()
+
+
+def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
+    path = tmp_path / "v1.db"
+    db = sqlite3.connect(str(path))
+    db.executescript("""
+        CREATE TABLE schema_version(version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
+        CREATE TABLE flights(k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
+            plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER, started_wall REAL,
+            ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT, landing_error_m REAL, success INTEGER);
+        INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (1, '[0, 0, 0, 0.25]', 0, 5.0, 'decided');
+        INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (2, '[0, 0, 0, 0.25]', 0, 9.0, NULL);
+    """)
+    db.close()
+    s = Store(path)
+    assert [(f.k, f.outcome, f.decided) for f in s.flights()] == [(1, "decided", True), (2, None, False)]
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
+    s.close()
+    assert [f.decided for f in Store(path).flights()] == [True, False]  # reopening does not migrate again

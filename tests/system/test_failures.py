@@ -72,8 +72,8 @@ def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_unti
         t_quiet = time.monotonic()
         assert _until(st, lambda: st.view.state == pr.State.HOLDING, 40), log_tail(comp)
         assert time.monotonic() - t_quiet >= 3.0 - 0.2  # GCS_LOST_S
-        flights = db.execute("SELECT k, outcome FROM flights ORDER BY k").fetchall()
-        assert flights and all(o == "decided" for _, o in flights), flights  # the flight it flew was finished
+        flights = db.execute("SELECT k, outcome, decided_wall FROM flights ORDER BY k").fetchall()
+        assert flights and all(o == "flown" and d is not None for _, o, d in flights), flights  # it was finished
         held_k = flights[-1][0]
         st.positions.clear()
         assert _until(st, lambda: len(st.positions) > 20, 5)
@@ -131,8 +131,8 @@ def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is
     assert comp.returncode in (0, 1), log_tail(comp)
     assert len(_events(db, "vehicle_lost")) >= 1 and len(_events(db, "vehicle_back")) >= 1
     assert len(_events(db, "handshake")) == 2
-    flights = dict(db.execute("SELECT k, outcome FROM flights").fetchall())
-    assert flights == {1: "decided", 2: "decided"}, flights
+    flights = {k: (o, d is not None) for k, o, d in db.execute("SELECT k, outcome, decided_wall FROM flights")}
+    assert flights == {1: ("interrupted", True), 2: ("flown", True)}, flights
     assert db.execute("SELECT verdict FROM presses WHERE seq = ?", (seq,)).fetchone()[0] is not None
     assert len(_events(db, "done")) == 1
 
@@ -153,7 +153,8 @@ def test_that_a_rebooted_vehicle_is_armed_and_flown_again(system):
         st.close()
     assert comp.returncode in (0, 1), log_tail(comp)
     assert len(_events(db, "handshake")) == 2
-    assert dict(db.execute("SELECT k, outcome FROM flights").fetchall()) == {1: "decided", 2: "decided"}
+    flights = {k: (o, d is not None) for k, o, d in db.execute("SELECT k, outcome, decided_wall FROM flights")}
+    assert flights == {1: ("interrupted", True), 2: ("flown", True)}, flights
     # flight 2's flown trajectory is on the new vehicle's clock only
     t0, flown = db.execute("SELECT t0_boot_ms, flown FROM flights WHERE k = 2").fetchone()
     assert t0 is not None and flown is not None
@@ -193,8 +194,9 @@ def test_that_a_pilot_override_mid_flight_wins_and_only_the_operators_start_flie
         denied = st.press(3)  # a press while the pilot has the vehicle
         assert _until(st, lambda: denied in st.acks, 3)
         assert (st.acks[denied].result, st.acks[denied].progress) == (pr.DENIED, pr.DenyReason.NOT_FLYING)
-        flown, success = db.execute("SELECT flown, success FROM flights WHERE k = 1").fetchone()
-        assert flown is None and success == 0  # ended "interrupted", then its presses decided
+        outcome, flown, success, decided = db.execute("SELECT outcome, flown, success, decided_wall FROM flights "
+                                                      "WHERE k = 1").fetchone()
+        assert (outcome, flown, success) == ("interrupted", None, 0) and decided is not None  # then decided
         assert db.execute("SELECT verdict FROM presses WHERE seq = ?", (seq,)).fetchone()[0] is not None
         assert _events(db, "pilot_override") == ["POSCTL; flight 1 interrupted"]
         assert len(_events(db, "handshake")) == 1

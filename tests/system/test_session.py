@@ -26,8 +26,8 @@ def test_that_a_live_session_journals_every_acknowledged_press_and_ends(system):
     assert summary["acked_seqs"], "the teacher pressed nothing"
     assert set(summary["acked_seqs"]) <= set(rows), "an acknowledged press is missing from the journal"
     assert all(rows[s] is not None for s in summary["acked_seqs"]), "an acknowledged press was never decided"
-    flights = db.execute("SELECT k, outcome FROM flights ORDER BY k").fetchall()
-    assert flights and all(o == "decided" for _, o in flights)
+    flights = db.execute("SELECT k, outcome, decided_wall FROM flights ORDER BY k").fetchall()
+    assert flights and all(o == "flown" and d is not None for _, o, d in flights), flights
     assert db.execute("SELECT COUNT(*) FROM events WHERE kind = 'done'").fetchone()[0] == 1
 
 
