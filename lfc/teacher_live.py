@@ -20,8 +20,6 @@ import math
 import sys
 import time
 
-import numpy as np
-
 from companion import protocol as pr
 
 OVERRIDE_RESUME_S = 2.0  # how long the operator looks at a takeover before it presses start
@@ -47,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print("lfc teacher: error: --slip-rate must be in [0, 1], --timeout > 0", file=sys.stderr)
         return 2
     from companion.link import LinkError, load_signing_key
+    from companion.offboard import ned_to_enu
     from companion.scenario import ScenarioError, load_scenario
     from companion.slips import OperatorModel
     from companion.teacher import SimulatedOperator, TrajectorySample
@@ -108,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
                 t_s = msg.time_boot_ms * 1e-3 - t0_s
                 if t_s < 0.0:
                     continue
-                pos = np.array([msg.y, msg.x, -msg.z])
-                vel = np.array([msg.vy, msg.vx, -msg.vz])
+                pos = ned_to_enu((msg.x, msg.y, msg.z))
+                vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
                 if t_s > duration_s:
                     send(op.end_flight(), flight_k)
                     ended = True
