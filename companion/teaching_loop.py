@@ -225,12 +225,9 @@ class TeachingLoop:
         flight = self.open_flight
         self.guard_since = None
         self.station.started = False  # the operator's USER_2 start is needed to fly again
-        refused = isinstance(err, HandshakeRefused)
-        self.store.event("handshake_refused" if refused else "pilot_override",
-                         f"{err}" + (f"; flight {flight} interrupted" if flight is not None
-                                     else f"; in state {self.announcer.state.name.lower()}"))
-        self.announcer.say(SEV_WARNING, (f"{err}: start retries" if refused
-                                         else f"pilot took over ({err}): start resumes")[:50])
+        self.store.event(err.event, f"{err}" + (f"; flight {flight} interrupted" if flight is not None
+                                                 else f"; in state {self.announcer.state.name.lower()}"))
+        self.announcer.say(SEV_WARNING, err.station_text()[:50])
         self.announcer.set_state(pr.State.OVERRIDDEN)
         self._hold_here()
         return self._end_cut_short(k)
@@ -318,10 +315,8 @@ class TeachingLoop:
         while not self.vehicle.alive():
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
-        here = self.vehicle.snapshot.pos_enu_m
-        self.streamer.set_reference(hold(here))
-        t = self.vehicle.time_s()
-        self.wait_vehicle(t + STREAM_WARMUP_S)
+        self.streamer.set_reference(hold(self.vehicle.snapshot.pos_enu_m))
+        self._warm_up()
         vs = self.vehicle.status
         if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:
             self._handshake_command("OFFBOARD", mavlink.MAV_CMD_DO_SET_MODE, 1 | (128 if vs and vs.armed else 0), 6, 0)
@@ -347,8 +342,13 @@ class TeachingLoop:
                 raise VehicleLost(f"{what}: no answer")
             if result != pr.TEMPORARILY_REJECTED:
                 break
-            self.wait_vehicle(self.vehicle.time_s() + STREAM_WARMUP_S)
+            self._warm_up()
         raise HandshakeRefused(f"{what} refused ({result})")
+
+    def _warm_up(self) -> None:
+        """Stream the current setpoints for STREAM_WARMUP_S of vehicle time (PX4 accepts OFFBOARD
+        and arming only after about 1 s of them)."""
+        self.wait_vehicle(self.vehicle.time_s() + STREAM_WARMUP_S)
 
     def _to_start(self, here) -> tuple[list, float]:
         """Waypoints and speed from `here` to the start: up to the start's height, then straight

@@ -35,10 +35,20 @@ class PilotOverride(RuntimeError):
     """The vehicle, still alive, left OFFBOARD or was disarmed while the companion flew it: the
     pilot (RC or a GCS) or a PX4 failsafe took over. The message says what it reports now."""
 
+    event = "pilot_override"  # the journal's event kind
+
+    def station_text(self) -> str:
+        return f"pilot took over ({self}): start resumes"
+
 
 class HandshakeRefused(RuntimeError):
     """PX4 refused the handshake's OFFBOARD or arm command (denied, unsupported, failed, or still
     temporarily rejected after the retries): the autopilot keeps the vehicle, as after an override."""
+
+    event = "handshake_refused"
+
+    def station_text(self) -> str:
+        return f"{self}: start retries"
 
 
 @dataclass(frozen=True)
