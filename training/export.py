@@ -1,7 +1,8 @@
 """Export the trained correction filter to one ONNX file the companion runs (paper III.A).
 
 The graph holds the PCA and normalisation (training/model.py `Preprocess`), the 13-(5-4-3)-1
-network and the sigmoid: input `features` float32 [N, 13], output `probability` float32 [N, 1]
+network, its average over the 16 key relabellings (a constant Gather, then a mean of the logits:
+training/model.py `FilterNet`) and the sigmoid: input `features` float32 [N, 13], output `probability` float32 [N, 1]
 (P(meant)), dynamic batch axis, opset 17, no external data. Metadata (checked by
 companion/filter.py at load): `lfc_filter_version`, `lfc_feature_layout`, `lfc_interval_cap_s`.
 """

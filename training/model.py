@@ -18,8 +18,16 @@
   and the next key alike. The data model's slips only know hands, neighbours and opposites
   (companion/slips.py), so such a relabelling maps a press onto one just as likely to be meant;
   with it the network learns a rule for key pairs that the 202 training samples never show
-  together (the errors it removes sit at the interval boundaries of rare pairs). The inputs,
-  the network and the exported graph are unchanged.
+  together (the errors it removes sit at the interval boundaries of rare pairs). The inputs and
+  the network are unchanged.
+- Symmetrised output (`symmetric_output`, on by default): the exported probability is the
+  sigmoid of the network's logit averaged over the 16 relabellings of the input (FilterNet), so
+  the filter is exactly invariant under the keyboard symmetries; the augmentation alone only
+  makes it nearly so, and the interval boundary of a key pair the training split rarely shows
+  then sits wherever those few samples put it (lfc train --seed 0 without it called A then D
+  0.363 s later meant). Training is unchanged: the plain network on augmented batches, epochs
+  compared on its training loss; selecting on the symmetrised network's training loss, or
+  fine-tuning the symmetrised network itself without augmentation, was no better (below).
 - Hyperparameters, first compared on the validation splits only (seeds 1-20 of `lfc train`, 860
   validation samples, 4 of them uncorrected slips no filter can get right; never on test or
   fresh), without key symmetry: weight decay 1e-2 made 11 validation errors, 3e-3 9, 1e-3 14,
@@ -35,7 +43,12 @@
   cosine schedule 259.1, selecting on validation loss 260.0, batches of 32 / 202 317.9 / 305.2,
   interval jitter (lognormal, sigma 0.05-0.2) 267-280, Gaussian input noise 0.02 / 0.05
   236.3 / 265.9, no decay on biases 296.4, AdamW 308.7-399.6. Adopted: key_symmetry and
-  weight decay 3e-3 (augmentation already regularises, so less decay is needed).
+  weight decay 3e-3 (augmentation already regularises, so less decay is needed). Then the
+  symmetrised output, on the same tuning set (its ceiling is 122 errors): 153.1 -> 125.65 mean
+  errors (better for 19 of 20 seeds), validation errors 7 -> 4 (the 4 uncorrected slips);
+  averaging probabilities instead of logits 126.2; epochs selected on the symmetrised network's
+  training loss 129.3 (validation 6); fine-tuning the symmetrised network without augmentation
+  126.2 (validation 5). Adopted: the logit average, training as before.
 
 Like a scikit-learn estimator: parameters in `__init__`, learned state ends in `_`, `fit` then
 `predict`; seeded by `random_state`, single-threaded, deterministic.
@@ -65,20 +78,42 @@ class Preprocess(nn.Module):
 
 
 class FilterNet(nn.Module):
-    """Preprocess -> 13-(5-4-3)-1 fully connected, tanh hidden, sigmoid output [N, 1]."""
+    """Preprocess -> 13-(5-4-3)-1 fully connected, tanh hidden, sigmoid output [N, 1].
 
-    def __init__(self, preprocess: Preprocess, hidden: tuple[int, ...]) -> None:
+    With `symmetries` (key relabellings, KEY_SYMMETRIES), the output is the network averaged over
+    the keyboard's symmetry group: logit(x) = mean over the maps m of the 13-(5-4-3)-1 logit of x
+    with its key and next key relabelled by m. Each relabelled copy of a press is one the data
+    model makes just as likely to be meant (companion/slips.py), so the average is exactly
+    invariant under the group, where the augmentation alone (SAEFilterClassifier.key_symmetry)
+    leaves each key pair's interval boundary wherever its few samples put it. It is the same
+    network, run on the 16 relabellings of each row inside the graph (a constant Gather).
+    """
+
+    def __init__(self, preprocess: Preprocess, hidden: tuple[int, ...],
+                 symmetries: tuple[tuple[int, ...], ...] | None = None) -> None:
         super().__init__()
         self.preprocess = preprocess
         sizes = (N_FEATURES, *hidden)
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.out = nn.Linear(sizes[-1], 1)
+        self.orbit_index: torch.Tensor | None
+        if symmetries:
+            rows = [[*m, *(6 + i for i in m), 12] for m in symmetries]
+            self.register_buffer("orbit_index", torch.tensor(rows, dtype=torch.long))
+        else:
+            self.orbit_index = None
 
-    def logits(self, x: torch.Tensor) -> torch.Tensor:
+    def base_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """The 13-(5-4-3)-1 network's logit on [..., 13] inputs -> [..., 1]."""
         h = self.preprocess(x)
         for layer in self.hidden:
             h = torch.tanh(layer(h))
         return self.out(h)
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        if self.orbit_index is None:
+            return self.base_logits(x)
+        return self.base_logits(x[:, self.orbit_index]).mean(dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(x))
@@ -128,7 +163,8 @@ class SAEFilterClassifier:
     def __init__(self, hidden: tuple[int, ...] = (5, 4, 3), pretrain: bool = True, pretrain_epochs: int = 100,
                  max_epochs: int = 200, learning_rate: float = 0.05, pretrain_learning_rate: float = 0.01,
                  batch_size: int = 16, weight_decay: float = 3e-3, lr_schedule: str = "constant",
-                 label_smoothing: float = 0.0, key_symmetry: bool = True, random_state: int = 0) -> None:
+                 label_smoothing: float = 0.0, key_symmetry: bool = True, symmetric_output: bool = True,
+                 random_state: int = 0) -> None:
         if max_epochs > 200:
             raise ValueError(f"max_epochs must be <= 200 (paper III.A), got {max_epochs}")
         if not 0.0 <= label_smoothing < 0.5:
@@ -146,6 +182,7 @@ class SAEFilterClassifier:
         self.lr_schedule = lr_schedule
         self.label_smoothing = label_smoothing
         self.key_symmetry = key_symmetry
+        self.symmetric_output = symmetric_output
         self.random_state = random_state
 
     # -- fitting -----------------------------------------------------------------------------
@@ -192,7 +229,8 @@ class SAEFilterClassifier:
         torch.manual_seed(self.random_state)
         gen = torch.Generator().manual_seed(self.random_state)
         self.pca_mean_, self.pca_components_, self.scale_ = fit_pca(X)
-        self.net_ = FilterNet(Preprocess(self.pca_mean_, self.pca_components_, self.scale_), self.hidden)
+        self.net_ = FilterNet(Preprocess(self.pca_mean_, self.pca_components_, self.scale_), self.hidden,
+                             KEY_SYMMETRIES if self.symmetric_output else None)
         xt, yt = torch.from_numpy(X), torch.from_numpy(y)[:, None]
         evals = {k: (torch.from_numpy(a), torch.from_numpy(b)[:, None]) for k, (a, b) in eval_sets.items()}
         self.pretrain_history_ = []
@@ -210,12 +248,16 @@ class SAEFilterClassifier:
         # Fine-tuning targets 0/1 pulled towards 1/2 by label_smoothing: a few training labels are
         # unlearnable (uncorrected slips, training/dataset.py), and smoothing bounds their pull.
         yt_fit = yt * (1.0 - self.label_smoothing) + 0.5 * self.label_smoothing
+        # The network the fine-tuning loss trains: with key-symmetry augmentation the plain
+        # 13-(5-4-3)-1 network on relabelled batches, else the exported one (symmetrised when
+        # symmetric_output). Epochs are compared on its loss over the training split, as given.
+        fwd = self.net_.base_logits if self.key_symmetry else self.net_.logits
         for epoch in range(1, self.max_epochs + 1):
             self.net_.train()
             for idx in self._batches(len(xt), gen):
                 opt.zero_grad()
                 xb = self._relabel_keys(xt[idx], gen) if self.key_symmetry else xt[idx]
-                bce(self.net_.logits(xb), yt_fit[idx]).backward()
+                bce(fwd(xb), yt_fit[idx]).backward()
                 opt.step()
             if sched is not None:
                 sched.step()
@@ -225,7 +267,7 @@ class SAEFilterClassifier:
                     logits = self.net_.logits(a)
                     self.history_[name].append(float(bce(logits, b)))
                     self.mse_history_[name].append(float(((torch.sigmoid(logits) - b) ** 2).mean()))
-            score = self.history_[select_on][-1] if select_on in evals else self.history_["train"][-1]
+                score = self.history_[select_on][-1] if select_on in evals else float(bce(fwd(xt), yt))
             if score < best - 1e-7:
                 best, best_state, self.best_epoch_ = score, copy.deepcopy(self.net_.state_dict()), epoch
         if best_state is not None:

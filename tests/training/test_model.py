@@ -76,6 +76,29 @@ def test_that_the_key_symmetries_keep_the_keyboard_and_the_labels() -> None:
     assert np.array_equal(oracle_meant(relabelled), oracle_meant(d))
 
 
+def test_that_the_symmetrised_network_is_invariant_under_the_keyboard_symmetries(data, tmp_path: Path) -> None:
+    from training.model import KEY_SYMMETRIES
+
+    tr, _, te = data
+    clf = SAEFilterClassifier(pretrain_epochs=5, max_epochs=20, random_state=0).fit(tr.X, tr.y)
+    plain = SAEFilterClassifier(pretrain_epochs=5, max_epochs=20, symmetric_output=False, random_state=0).fit(tr.X, tr.y)
+    assert tuple(clf.net_.orbit_index.shape) == (16, 13) and plain.net_.orbit_index is None
+    # the same training (augmented base network, same epochs kept): only the output differs
+    assert all(torch.equal(a, b) for a, b in zip(clf.net_.hidden.parameters(), plain.net_.hidden.parameters()))
+    filt = CorrectionFilter.load(write_onnx(clf.net_, tmp_path / "sym.onnx"))
+    p, p_plain, p_onnx = clf.predict_proba(te.X), plain.predict_proba(te.X), filt.predict_proba(te.X)
+    assert not np.allclose(p, p_plain, atol=1e-4)
+    with torch.no_grad():  # the output is the base network's logit averaged over the 16 relabellings
+        x = torch.from_numpy(te.X)
+        logit = torch.stack([clf.net_.base_logits(x[:, [*m, *(6 + i for i in m), 12]]) for m in KEY_SYMMETRIES]).mean(0)
+    assert np.allclose(p, torch.sigmoid(logit).numpy().reshape(-1), atol=1e-6)
+    for m in KEY_SYMMETRIES[1:]:
+        xm = np.ascontiguousarray(te.X[:, [*m, *(6 + i for i in m), 12]])
+        assert np.allclose(clf.predict_proba(xm), p, atol=1e-5)
+        assert np.allclose(filt.predict_proba(xm), p_onnx, atol=1e-5)
+    assert not np.allclose(plain.predict_proba(np.ascontiguousarray(te.X[:, [*KEY_SYMMETRIES[5], *(6 + i for i in KEY_SYMMETRIES[5]), 12]])), p_plain, atol=1e-4)
+
+
 def test_that_the_architecture_is_13_5_4_3_1(data) -> None:
     clf = SAEFilterClassifier(pretrain=False, max_epochs=1).fit(data[0].X, data[0].y)
     shapes = [tuple(layer.weight.shape) for layer in [*clf.net_.hidden, clf.net_.out]]
