@@ -334,13 +334,13 @@ class TeachingLoop:
         """Send one handshake command until PX4 accepts it. TEMPORARILY_REJECTED (the stream is not
         old enough yet) streams another warm-up and asks again, HANDSHAKE_TRIES times in all; no
         answer is a lost vehicle (VehicleLost); any other answer is a refusal (HandshakeRefused)."""
-        for _ in range(HANDSHAKE_TRIES):
+        for attempt in range(1, HANDSHAKE_TRIES + 1):
             result = self.vehicle.command(command, *params)
             if result == pr.ACCEPTED:
                 return
             if result < 0:
                 raise VehicleLost(f"{what}: no answer")
-            if result != pr.TEMPORARILY_REJECTED:
+            if result != pr.TEMPORARILY_REJECTED or attempt == HANDSHAKE_TRIES:
                 break
             self._warm_up()
         raise HandshakeRefused(f"{what} refused ({result})")

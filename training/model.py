@@ -80,7 +80,7 @@ class Preprocess(nn.Module):
 class FilterNet(nn.Module):
     """Preprocess -> 13-(5-4-3)-1 fully connected, tanh hidden, sigmoid output [N, 1].
 
-    With `symmetries` (key relabellings, KEY_SYMMETRIES), the output is the network averaged over
+    With `symmetric`, the output is the network averaged over
     the keyboard's symmetry group: logit(x) = mean over the maps m of the 13-(5-4-3)-1 logit of x
     with its key and next key relabelled by m. Each relabelled copy of a press is one the data
     model makes just as likely to be meant (companion/slips.py), so the average is exactly
@@ -89,17 +89,15 @@ class FilterNet(nn.Module):
     network, run on the 16 relabellings of each row inside the graph (a constant Gather).
     """
 
-    def __init__(self, preprocess: Preprocess, hidden: tuple[int, ...],
-                 symmetries: tuple[tuple[int, ...], ...] | None = None) -> None:
+    def __init__(self, preprocess: Preprocess, hidden: tuple[int, ...], symmetric: bool = False) -> None:
         super().__init__()
         self.preprocess = preprocess
         sizes = (N_FEATURES, *hidden)
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.out = nn.Linear(sizes[-1], 1)
         self.orbit_index: torch.Tensor | None
-        if symmetries:
-            rows = [[*m, *(6 + i for i in m), 12] for m in symmetries]
-            self.register_buffer("orbit_index", torch.tensor(rows, dtype=torch.long))
+        if symmetric:
+            self.register_buffer("orbit_index", ORBIT_INDEX.clone())
         else:
             self.orbit_index = None
 
@@ -153,6 +151,10 @@ def _key_symmetries() -> tuple[tuple[int, ...], ...]:
 KEY_SYMMETRIES = _key_symmetries()
 """Keyboard symmetries used by `SAEFilterClassifier(key_symmetry=True)`; the identity first."""
 
+ORBIT_INDEX = torch.tensor([[*m, *(6 + i for i in m), 12] for m in KEY_SYMMETRIES], dtype=torch.long)
+"""[16, 13]: row m gathers a feature row's columns into its relabelling by KEY_SYMMETRIES[m]
+(the key block and the next-key block alike, the interval kept)."""
+
 LR_SCHEDULES = ("constant", "cosine")
 """Fine-tuning learning rate per epoch: constant, or cosine-annealed from learning_rate to 0."""
 
@@ -192,8 +194,7 @@ class SAEFilterClassifier:
 
     def _relabel_keys(self, x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """x [B, 13] with each row's key and next key relabelled by one random KEY_SYMMETRIES map."""
-        maps = torch.tensor(KEY_SYMMETRIES)[torch.randint(len(KEY_SYMMETRIES), (len(x),), generator=gen)]
-        return torch.cat([torch.gather(x[:, 0:6], 1, maps), torch.gather(x[:, 6:12], 1, maps), x[:, 12:]], dim=1)
+        return torch.gather(x, 1, ORBIT_INDEX[torch.randint(len(ORBIT_INDEX), (len(x),), generator=gen)])
 
     def _pretrain(self, Z: torch.Tensor, gen: torch.Generator) -> list[list[float]]:
         """Stacked-autoencoder layer-wise pre-training of the hidden layers; loss curves per layer."""
@@ -230,7 +231,7 @@ class SAEFilterClassifier:
         gen = torch.Generator().manual_seed(self.random_state)
         self.pca_mean_, self.pca_components_, self.scale_ = fit_pca(X)
         self.net_ = FilterNet(Preprocess(self.pca_mean_, self.pca_components_, self.scale_), self.hidden,
-                             KEY_SYMMETRIES if self.symmetric_output else None)
+                             self.symmetric_output)
         xt, yt = torch.from_numpy(X), torch.from_numpy(y)[:, None]
         evals = {k: (torch.from_numpy(a), torch.from_numpy(b)[:, None]) for k, (a, b) in eval_sets.items()}
         self.pretrain_history_ = []
