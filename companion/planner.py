@@ -14,7 +14,7 @@ of the nonlinear rollout (single shooting: every iterate, and every plan it retu
 exactly the model's trajectory, so the dynamics rows are 0 = 0 - A dx - B du). Each
 trial is an open-loop rollout of u + alpha du; only if none decreases the merit is the
 search repeated with rollouts that track the QP's predicted states through LQR gains
-(computed then, and reused by later solves as long as they work).
+(computed then, and reused by later iterations of the solve as long as they work).
 The scenario region, less `vertical_margin_m` above its floor and below its ceiling (the box
 the setpoint stream is fenced to, so that the plan the cuts differentiate is the flight the
 vehicle may fly), and the autopilot's velocity limits, enter as an exterior quadratic penalty
@@ -29,7 +29,9 @@ value (a convex model of a non-convex problem, kept sound by the line search and
 region bounds). The QP's sparsity pattern is built once per problem shape, with index
 maps that write the Jacobians and the Hessian's diagonal straight into OSQP's CSC data
 arrays; every later solve only updates values in place and is warm-started (dz = 0 and
-the last multipliers).
+the last multipliers; the first QP of each SQP from zero multipliers and OSQP's initial rho,
+so that a plan depends on theta and its first guess only, never on earlier solves: a
+restarted companion re-plans exactly what it would have planned, `journaled_plan`).
 
 Diagnostics: SQP iterations, the last OSQP status, and the KKT residual
 |grad J + A^T y|_inf of the nonlinear problem with the last QP's multipliers y.
@@ -84,6 +86,7 @@ class PlannerSettings:
     osqp_eps_abs: float = 1e-3  # each QP only gives a step direction; the line search judges it
     osqp_eps_rel: float = 1e-3
     osqp_max_iter: int = 200
+    osqp_rho: float = 0.1  # ADMM step size each SQP solve starts from (OSQP's default; adapted within a solve)
     stall_rtol: float = 1e-3  # a failed line search counts as converged below this predicted decrease
     cold_restart: bool = True  # if a warm-started solve does not converge, also try from hover
 
@@ -133,7 +136,6 @@ class Planner:
         self.fallback_u: np.ndarray | None = None  # a further first guess (the session's first plan)
         self._build_structure()
         self._solver: osqp.OSQP | None = None
-        self._gains: np.ndarray | None = None  # LQR gains of the line-search rollout, reused across solves
 
     # ---------------------------------------------------------------- structure
     def _build_structure(self) -> None:
@@ -217,6 +219,7 @@ class Planner:
         self._pos_lo = np.tile(self.region_lo_m - s.region_hard_slack_m, n_t)
         self._pos_hi = np.tile(self.region_hi_m + s.region_hard_slack_m, n_t)
         self._zero = np.zeros(self.n_var)
+        self._zero_y = np.zeros(self.n_con)
         self._jac = (np.zeros((n_t, NX, NX)), np.zeros((n_t, NX, NU)))
 
     def _base_diag(self, theta: np.ndarray) -> np.ndarray:
@@ -315,6 +318,21 @@ class Planner:
         """Hover thrust on every rotor: the model stays at the start (a trajectory, not NaN)."""
         return np.full((self.horizon + 1, NU), self.vehicle.hover_thrust_n)
 
+    def journaled_plan(self, theta, u: np.ndarray) -> PlanResult:
+        """The plan a journal recorded as its controls u (T+1, 4): the model's trajectory of u
+        (bit for bit the plan that was solved, as every plan is a rollout of its u), made the
+        last plan, so that the next `solve` warm-starts from it exactly as it would have
+        without a restart. PlannerError if u is not a finite (T+1, 4) array."""
+        theta = self.family.check_theta(theta)
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
+            raise PlannerError(f"a journaled plan needs finite controls of shape {(self.horizon + 1, NU)}, "
+                               f"not {u.shape}")
+        x = rollout(self.x0, u, self.vehicle)
+        self.last = PlanResult(theta=theta, x=x, u=u.copy(), cost=self.cost(theta, x, u), ok=True, status="journaled",
+                               sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0)
+        return self.last
+
     def solve(self, theta, u_init: np.ndarray | None = None) -> PlanResult:
         """Plan for theta; warm-starts from `u_init`, else the last plan, else hover.
 
@@ -365,10 +383,13 @@ class Planner:
         base = self._base_diag(theta)
         status, osqp_status, kkt = "max_iterations", "not_run", math.inf
         converged = False
-        y_prev = None
-        gains, fresh_gains = self._gains, False
+        y_prev = self._zero_y  # every SQP starts from zero multipliers and OSQP's initial rho:
+        if self._solver is not None:  # a plan is a function of (theta, first guess), not of past solves
+            self._solver.update_settings(rho=s.osqp_rho)
+        gains = None
         iterations = 0
         for iterations in range(1, s.max_sqp_iterations + 1):
+            fresh_gains = False  # gains, if any, are of an earlier iterate
             a_mats, b_mats = jacobians(x[:-1], u, vp, out=self._jac)
             self._write_a(a_mats, b_mats)
             d = self._p_diag(base, x)
@@ -397,7 +418,7 @@ class Planner:
                     gains, fresh_gains = self._feedback_gains(theta, a_mats, b_mats), True
                 step = self._line_search(theta, x, u, dx, du, merit, predicted, gains)
                 if step is None and not fresh_gains:
-                    # the gains came from an earlier plan: retry with gains of this trajectory
+                    # the gains came from an earlier iterate: retry with gains of this trajectory
                     gains, fresh_gains = self._feedback_gains(theta, a_mats, b_mats), True
                     step = self._line_search(theta, x, u, dx, du, merit, predicted, gains)
             if step is None:
@@ -412,8 +433,6 @@ class Planner:
                 converged = True
                 status = "converged"
                 break
-        if gains is not None:
-            self._gains = gains
         return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=converged,
                           status=status, sqp_iterations=iterations, osqp_status=osqp_status,
                           kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start))
@@ -462,7 +481,8 @@ class Planner:
             self._solver = osqp.OSQP()
             self._solver.setup(P=p, q=q, A=a, l=self._lo.copy(), u=self._hi.copy(), verbose=False,
                                warm_starting=True, polishing=False, eps_abs=s.osqp_eps_abs,
-                               eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True)
+                               eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True,
+                               rho=s.osqp_rho)
         else:
             self._solver.update(q=q, l=self._lo.copy(), u=self._hi.copy(), Px=self._px.copy(), Ax=self._ax.copy())
         if y_warm is not None:

@@ -160,7 +160,8 @@ class Store:
         self._write("INSERT OR REPLACE INTO flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, "
                     "started_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (k, json.dumps([float(v) for v in theta]), float(volume), int(cuts), plan_status, int(plan_ok),
-                     json.dumps(np.round(plan_x, 6).tolist()), json.dumps(np.round(plan_u, 6).tolist()), time.time()))
+                     json.dumps(np.round(plan_x, 6).tolist()), json.dumps(np.asarray(plan_u, dtype=float).tolist()),
+                     time.time()))
 
     def set_flight_start(self, k: int, t0_boot_ms: int) -> None:
         self._write("UPDATE flights SET t0_boot_ms = ? WHERE k = ?", (int(t0_boot_ms), k))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 
 import numpy as np
 
@@ -119,10 +118,21 @@ class Update:
         self.replan_or_keep()
         self.announcer.publish_theta()
 
+    def _journaled_plan(self, row):
+        """Flight `row`'s plan rebuilt from its journaled controls (made the planner's warm start),
+        or None where the row has none or they do not fit the planner."""
+        from companion.planner import PlannerError
+
+        if row.plan_u is None:
+            return None
+        try:
+            return self.session.planner.journaled_plan(row.theta, row.plan_u)
+        except (PlannerError, ValueError) as err:
+            log.warning("resume: flight %d's journaled plan is not usable (%s)", row.k, err)
+            return None
+
     def resume(self) -> int:
         """Rebuild the session from the journal; returns the next flight number."""
-        from companion.planner import PlanResult
-
         flights = self.store.flights()
         cuts = self.store.active_cuts()
         if cuts:
@@ -140,10 +150,10 @@ class Update:
                                    f"outcome={last.outcome}")
         self.announcer.say(SEV_NOTICE, f"resumed: {len(self.session.learner.cuts)} cuts, flight {last.k}")
         self.announcer.flight_k = last.k
-        if not last.decided and last.plan_x is not None:
+        flown = self._journaled_plan(last)  # also the next solve's warm start, as without the restart
+        if not last.decided and flown is not None:
             # the interrupted flight: decide its journaled presses on the plan it flew
-            self.session.plan = PlanResult(np.array(last.theta), last.plan_x, last.plan_u, math.nan, True,
-                                           "journaled", 0, "", math.nan, 0.0)
+            self.session.plan = flown
             if last.outcome is None:
                 self.store.end_flight(last.k, "interrupted", None, None, None, False)
             self.decide(last.k)

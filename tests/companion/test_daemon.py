@@ -275,3 +275,48 @@ def test_that_the_handshake_asks_again_only_while_px4_rejects_it_temporarily(dae
     assert not daemon.station.started  # the operator's start asks again, not the companion
     assert [t for _, _, t in daemon.store.events("handshake_refused")] == [f"{outcome}; in state starting"]
     assert any(t.startswith(f"{outcome}: start retries") for t in _texts(station))
+
+
+def _restarted(daemon, tmp_path):
+    """A second daemon on the same journal, as after a restart (a fresh session, planner and OSQP)."""
+    from companion.daemon import Daemon
+    from companion.filter import PassThroughFilter
+    from companion.session import TeachingSession
+
+    return Daemon(daemon.args, daemon.scenario, TeachingSession(daemon.scenario, "4d"), PassThroughFilter(),
+                  daemon.store, None)
+
+
+@pytest.mark.parametrize("restart", ["after_the_update", "before_the_update"])
+def test_that_a_restart_plans_the_next_flight_exactly_as_without_it(daemon_and_station, tmp_path, restart):
+    from companion.session import Correction
+
+    daemon, _ = daemon_and_station
+    session = daemon.session
+    # flight 1's plan flown on, then a second flight's press: the next plan is warm-started from flight 2's
+    daemon.update.decide(1)
+    plan = session.plan
+    daemon.store.begin_flight(2, plan.theta, session.learner.volume, 1, plan.status, plan.ok, plan.x, plan.u)
+    daemon.store.add_press(8, 2, int(Key.UP), 3.0, session.step_of(3.0), None, pr.GCS_SYS_ID, 190)
+    daemon.store.end_flight(2, "flown", None, None, None, False)
+    if restart == "after_the_update":
+        daemon.update.decide(2)
+    else:  # what the uninterrupted session would have planned, on a copy of this session
+        twin = _restarted(daemon, tmp_path)
+        twin.session.learner.restore(daemon.store.active_cuts())
+        twin.session.plan = twin.session.planner.journaled_plan(plan.theta, plan.u)
+        twin.session.update([Correction(Key.UP, 3.0, session.step_of(3.0))])
+    expected = session.plan if restart == "after_the_update" else twin.session.plan
+    again = _restarted(daemon, tmp_path)
+    try:
+        assert again.update.resume() == 3
+        assert len(again.session.learner.cuts) == 2 and np.array_equal(again.session.theta, expected.theta)
+        # the same plan to round-off (before warm-starting from the flown plan: up to 0.6 m apart)
+        assert np.abs(again.session.plan.u - expected.u).max() < 1e-6
+        assert np.abs(again.session.plan.x - expected.x).max() < 1e-6
+    finally:
+        again.vehicle.close()
+        again.gcs.close()
+        if restart == "before_the_update":
+            twin.vehicle.close()
+            twin.gcs.close()

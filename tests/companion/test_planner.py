@@ -155,3 +155,19 @@ def test_that_a_warm_started_resolve_returns_the_same_plan():
     again = planner.solve(theta)
     assert again.cost <= first.cost * (1 + 1e-6)
     assert again.sqp_iterations <= first.sqp_iterations
+
+
+def test_that_a_plan_depends_only_on_theta_and_its_first_guess_not_on_earlier_solves():
+    """Two planners that solved different theta before give the same plan from the same warm start
+    (OSQP's multipliers and rho, and the line search's gains, carry nothing over)."""
+    theta_a, theta_b = np.array([0.0, 0.0, 0.03, 0.25]), np.array([-1.0, 0.0, 0.5, 0.25])
+    used, fresh = Planner(SCENARIO, "4d"), Planner(SCENARIO, "4d")
+    start = used.solve(theta_a)
+    fresh.solve(theta_a)
+    for other in ([-4.0, 0.0, 0.0, 0.25], [0.5, 0.0, 2.0, 0.1]):  # history only `used` has seen
+        used.solve(np.array(other))
+    used.journaled_plan(theta_a, start.u)
+    fresh.journaled_plan(theta_a, start.u)
+    p_used, p_fresh = used.solve(theta_b), fresh.solve(theta_b)
+    assert p_used.status == p_fresh.status and p_used.sqp_iterations == p_fresh.sqp_iterations
+    assert np.abs(p_used.u - p_fresh.u).max() < 1e-6 and np.abs(p_used.x - p_fresh.x).max() < 1e-6
