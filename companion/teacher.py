@@ -153,6 +153,49 @@ class SimulatedOperator:
                 (2, True): Key.UP, (2, False): Key.DOWN}[(axis, bool(err[axis] > 0))]
 
 
+# theta* of the eq. 6 operator by default: the same cost in each family's features (rz^2 weight 0.03,
+# effort 0.25), a theta that flies the paper's scenario (gates at z 5.8 and 12.1, lands 0.86 m off)
+DEFAULT_THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.25)}
+
+
+def eq6_correction(planner, plan, theta_star: np.ndarray) -> tuple[int, Key]:
+    """The correction an operator who knows theta* gives at `plan` (eq. 6): the step t and key a
+    maximising <a, -grad_{u_t} J(theta*)>, J's gradient taken along the plan as the cuts take it."""
+    g_mat, g_vec = planner.control_gradient(plan)
+    keys = list(Key)
+    score = (-(g_mat @ np.asarray(theta_star, dtype=float)) - g_vec) @ np.array([k.direction for k in keys]).T
+    t, k = np.unravel_index(int(np.argmax(score)), score.shape)  # score: (T+1, 6)
+    return int(t), keys[k]
+
+
+class Eq6Operator:
+    """A teacher for researchers, not a model of a person: it knows theta* and the plan about to
+    be flown, and makes the one correction of eq. 6 per flight, on time and without slips. What
+    the learner needs with it is the learner's own speed; what a person (SimulatedOperator)
+    needs beyond that is the teaching's. Same streaming interface as SimulatedOperator."""
+
+    def __init__(self, session, theta_star):
+        self.session = session
+        self.theta_star = session.family.check_theta(theta_star)
+        self.intended_log: list[tuple[Key, float, str]] = []
+        self._pending: list[Press] = []
+
+    def start_flight(self) -> None:
+        step, key = eq6_correction(self.session.planner, self.session.plan, self.theta_star)
+        t_s = step * self.session.scenario.dt_s
+        self.intended_log = [(key, t_s, "eq. 6")]
+        self._pending = [Press(key, t_s, True)]
+
+    def observe(self, sample: TrajectorySample) -> list[Press]:
+        due = [p for p in self._pending if p.t_s <= sample.t_s]
+        self._pending = [p for p in self._pending if p.t_s > sample.t_s]
+        return due
+
+    def end_flight(self) -> list[Press]:
+        due, self._pending = self._pending, []
+        return due
+
+
 def plan_samples(plan_x: np.ndarray, dt_s: float) -> list[TrajectorySample]:
     """The plan's states as the samples an operator would see, x_t at t * dt."""
     return [TrajectorySample(t * dt_s, x[0:3].copy(), x[3:6].copy()) for t, x in enumerate(plan_x)]

@@ -31,8 +31,6 @@ import sys
 from lfc.learn import _positive_int  # the same argument check as `lfc learn`
 
 PARTS = ("core", "filter", "sitl", "companion")
-# theta* of the synthetic operator, per family: the same cost written in each family's features
-THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.25)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,24 +58,18 @@ def _stats(values: list[float]) -> dict:
 
 def eq6_corrections(session, theta_star):
     """The synthetic operator's correction at the current plan (eq. 6 with theta*)."""
-    import numpy as np
-
-    from companion.keys import Key
     from companion.session import Correction
+    from companion.teacher import eq6_correction
 
-    plan = session.plan
-    g_mat, g_vec = session.planner.control_gradient(plan)
-    keys = list(Key)
-    directions = np.array([k.direction for k in keys])
-    score = (-(g_mat @ np.asarray(theta_star)) - g_vec) @ directions.T  # (T+1, 6)
-    t, k = np.unravel_index(int(np.argmax(score)), score.shape)
-    return [Correction(keys[k], float(t) * session.scenario.dt_s, int(t))]
+    t, key = eq6_correction(session.planner, session.plan, theta_star)
+    return [Correction(key, t * session.scenario.dt_s, t)]
 
 
 def bench_core(cost: str, iterations: int, repeats: int) -> dict:
     """Time `iterations` learning iterations of a fixed session, `repeats` times."""
     from companion.scenario import load_scenario
     from companion.session import TeachingSession
+    from companion.teacher import DEFAULT_THETA_STAR
 
     scenario = load_scenario("paper")
     rows = {"iteration_ms": [], "plan_ms": [], "cut_ms": [], "mve_ms": []}
@@ -85,7 +77,7 @@ def bench_core(cost: str, iterations: int, repeats: int) -> dict:
     for _ in range(repeats):
         session = TeachingSession(scenario, cost)
         for _ in range(iterations):
-            corrections = eq6_corrections(session, THETA_STAR[cost])
+            corrections = eq6_corrections(session, DEFAULT_THETA_STAR[cost])
             outcomes, timing = session.update(corrections)
             applied += sum(o.accepted for o in outcomes)
             rejected += sum(not o.accepted for o in outcomes)

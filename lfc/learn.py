@@ -1,7 +1,12 @@
 """`lfc learn`: the offline teaching loop with the simulated operator (no MAVLink).
 
-    lfc learn --scenario paper --cost {4d,7d} --teacher sim [--slip-rate P] [--filter {on,off}]
-              [--seed N] [--max-flights K] [--combine-cuts] [--json]
+    lfc learn --scenario paper --cost {4d,7d} --teacher {sim,eq6} [--theta-star W,W,...]
+              [--slip-rate P] [--filter {on,off}] [--seed N] [--max-flights K] [--combine-cuts] [--json]
+
+--teacher sim is the simulated operator (companion.teacher.SimulatedOperator); eq6 is the
+researcher's reference, an operator who knows theta* (--theta-star, default
+companion.teacher.DEFAULT_THETA_STAR) and gives eq. 6's one best correction per flight
+without slips: the learner's own speed, apart from how a person teaches.
 
 The last stdout line with --json is one JSON object (see README.md). Exit 0 on success of
 the task, 1 if it was not learnt within --max-flights, 2 on bad input.
@@ -19,7 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfc learn", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper", help="scenario name (scenarios/NAME.toml) or path")
     p.add_argument("--cost", choices=("4d", "7d"), default="4d")
-    p.add_argument("--teacher", choices=("sim",), default="sim")
+    p.add_argument("--teacher", choices=("sim", "eq6"), default="sim")
+    p.add_argument("--theta-star", type=_weights, default=None, metavar="W,W,...",
+                   help="the eq6 teacher's weights (default: the family's entry in DEFAULT_THETA_STAR)")
     p.add_argument("--slip-rate", type=_probability, default=0.2, help="operator error rate (0 = no slips)")
     p.add_argument("--filter", choices=("on", "off"), default="on", help="correction filter (models/filter.onnx)")
     p.add_argument("--filter-model", default=None, help="path of the ONNX filter (default models/filter.onnx)")
@@ -41,6 +48,16 @@ def _probability(text: str) -> float:
     return v
 
 
+def _weights(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not comma-separated numbers: {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"weights must be finite: {text!r}")
+    return values
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -52,20 +69,24 @@ def _positive_int(text: str) -> int:
 
 
 def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filter_on: bool = True,
-        seed: int = 0, max_flights: int = 20, combine_cuts: bool = False, filter_model: str | None = None):
+        seed: int = 0, max_flights: int = 20, combine_cuts: bool = False, filter_model: str | None = None,
+        teacher: str = "sim", theta_star=None):
     """Run one offline session; returns (summary dict, flight records)."""
     from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, PassThroughFilter
     from companion.scenario import load_scenario
     from companion.session import TeachingSession, fly_offline
     from companion.slips import OperatorModel
-    from companion.teacher import SimulatedOperator
+    from companion.teacher import DEFAULT_THETA_STAR, Eq6Operator, SimulatedOperator
 
     scn = load_scenario(scenario)
     correction_filter = (CorrectionFilter.load(filter_model or DEFAULT_MODEL_PATH) if filter_on
                          else PassThroughFilter())
     session = TeachingSession(scn, cost, combine_cuts=combine_cuts)
-    teacher = SimulatedOperator(scn, model=OperatorModel(slip_rate=slip_rate), seed=seed)
-    records = fly_offline(session, teacher, correction_filter, max_flights)
+    if teacher == "eq6":
+        operator = Eq6Operator(session, DEFAULT_THETA_STAR[cost] if theta_star is None else theta_star)
+    else:
+        operator = SimulatedOperator(scn, model=OperatorModel(slip_rate=slip_rate), seed=seed)
+    records = fly_offline(session, operator, correction_filter, max_flights)
     last = records[-1]
     verdicts = [v for r in records for v in r.verdicts]
     timings = [r.timing for r in records if r.timing is not None]
@@ -88,8 +109,10 @@ def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filte
                       "plan_median": median([t.plan_ms for t in timings]),
                       "cut_median": median([t.cut_ms for t in timings]),
                       "mve_median": median([t.mve_ms for t in timings])},
-        "filter": "on" if filter_on else "off", "slip_rate": slip_rate,
+        "filter": "on" if filter_on else "off", "slip_rate": slip_rate, "teacher": teacher,
     }
+    if teacher == "eq6":
+        summary["theta_star"] = operator.theta_star.tolist()
     return summary, records
 
 
@@ -108,12 +131,21 @@ def format_table(records) -> str:
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.theta_star is not None:
+        from companion.cost import cost_family
+
+        if args.teacher != "eq6":
+            parser.error("--theta-star is the eq6 teacher's: add --teacher eq6")
+        if len(args.theta_star) != cost_family(args.cost).dim:
+            parser.error(f"--theta-star: cost {args.cost} has {cost_family(args.cost).dim} weights, "
+                         f"got {len(args.theta_star)}")
     from companion.filter import FilterError
     from companion.scenario import ScenarioError
     try:
         summary, records = run(args.scenario, args.cost, args.slip_rate, args.filter == "on", args.seed,
-                               args.max_flights, args.combine_cuts, args.filter_model)
+                               args.max_flights, args.combine_cuts, args.filter_model, args.teacher, args.theta_star)
     except (ScenarioError, FilterError) as err:
         print(f"lfc learn: {err}", file=sys.stderr)
         return 2

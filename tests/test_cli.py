@@ -38,7 +38,10 @@ def test_that_an_unknown_subcommand_exits_2():
 
 
 @pytest.mark.parametrize("args", [("--slip-rate", "2"), ("--slip-rate", "nan?"), ("--cost", "5d"),
-                                  ("--max-flights", "0"), ("--no-such-option",)])
+                                  ("--max-flights", "0"), ("--no-such-option",),
+                                  ("--teacher", "eq6", "--theta-star", "0,0,0.03"),
+                                  ("--teacher", "eq6", "--theta-star", "0,0,nan,0.25"),
+                                  ("--theta-star", "0,0,0.03,0.25")])
 def test_that_bad_learn_arguments_exit_2(args):
     res = _lfc("learn", *args)
     assert res.returncode == 2 and "usage" in res.stderr

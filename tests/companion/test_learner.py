@@ -160,3 +160,19 @@ def test_that_a_climb_press_at_the_end_of_a_flight_bounds_only_the_effort_weight
     assert not learner.add_cut(last).accepted
     mid = correction_cut(g_mat, g_vec, [(25, Key.UP.direction)], through=plan.theta)
     assert learner.add_cut(mid).accepted
+
+
+@pytest.mark.parametrize("cost, flights", [("4d", 6), ("7d", 3)])
+def test_that_the_eq6_teacher_keeps_theta_star_inside_every_cut_of_the_offline_loop(cost, flights):
+    """lfc learn --teacher eq6: its presses go through the same loop (samples, filter, cuts) as a
+    person's, and each flight's one correction is eq. 6's, so theta* satisfies every cut made."""
+    from companion.filter import PassThroughFilter
+    from companion.session import TeachingSession, fly_offline
+    from companion.teacher import DEFAULT_THETA_STAR, Eq6Operator
+
+    session = TeachingSession(load_scenario("paper"), cost, cut_through_theta=False)
+    theta_star = np.array(DEFAULT_THETA_STAR[cost])
+    records = fly_offline(session, Eq6Operator(session, theta_star), PassThroughFilter(), flights)
+    presses = [p for r in records for p in r.presses]
+    assert len(presses) == len(records) - 1 and all(p.meant for p in presses)  # one per flight taught
+    assert session.learner.cuts and all(c.contains(theta_star, tol=1e-9) for c in session.learner.cuts)
