@@ -147,8 +147,8 @@ class SimulatedOperator:
         err = self.scenario.target_pos_enu_m - landed
         m = self.policy.landing_margin_m
         axis = int(np.argmax(np.abs(err)))
-        if abs(err[axis]) <= m:
-            return None
+        if abs(err[axis]) <= m and np.linalg.norm(err) <= self.scenario.landing_tolerance_m:
+            return None  # on target (off by more than the tolerance is a miss even if no axis is off by m)
         return {(0, True): Key.W, (0, False): Key.S, (1, True): Key.A, (1, False): Key.D,
                 (2, True): Key.UP, (2, False): Key.DOWN}[(axis, bool(err[axis] > 0))]
 

@@ -1,0 +1,96 @@
+"""The simulated operator (companion/teacher.py): which key it means, when, and only from what it sees."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.keys import Key
+from companion.scenario import load_scenario
+from companion.slips import OperatorModel
+from companion.teacher import SimulatedOperator, TeachingPolicy, TrajectorySample
+
+SCENARIO = load_scenario("paper")
+DT_S = SCENARIO.dt_s
+
+
+def _straight(y_m: float, z_m: float, *, climb: float = 0.0, end_enu_m=None) -> list[TrajectorySample]:
+    """x from -16 to 16 (5 s at 6.4 m/s) at constant y, z = z_m + climb * (x + 5) (z_m at gate A),
+    optionally with the last sample at end_enu_m."""
+    n = SCENARIO.horizon_steps + 2
+    x = np.linspace(-16.0, 16.0, n)
+    pos = np.column_stack([x, np.full(n, y_m), z_m + climb * (x + 5.0)])
+    if end_enu_m is not None:
+        pos[-1] = end_enu_m
+    vel = np.gradient(pos, DT_S, axis=0)
+    return [TrajectorySample(k * DT_S, pos[k], vel[k]) for k in range(n)]
+
+
+def _fly(teacher: SimulatedOperator, samples) -> list:
+    teacher.start_flight()
+    presses = []
+    for s in samples:
+        due = teacher.observe(s)
+        assert all(p.t_s <= s.t_s for p in due)  # a press is never reported before its time
+        presses += due
+    return presses + teacher.end_flight()
+
+
+def _teacher(**policy) -> SimulatedOperator:
+    return SimulatedOperator(SCENARIO, model=OperatorModel(slip_rate=0.0), policy=TeachingPolicy(**policy), seed=3)
+
+
+def _gate_a_time_s() -> float:
+    gate_a = min(SCENARIO.gates, key=lambda g: g.x_slab_m[0])
+    return (gate_a.x_slab_m[0] + 16.0) / 6.4
+
+
+@pytest.mark.parametrize("y_m, z_m, key", [(0.5, 10.0, Key.DOWN), (0.5, 4.0, Key.UP), (2.9, 7.0, Key.D),
+                                          (-1.4, 7.0, Key.A)])
+def test_that_a_crossing_outside_gate_a_gets_the_key_towards_its_opening_before_the_gate(y_m, z_m, key):
+    teacher = _teacher()
+    presses = _fly(teacher, _straight(y_m, z_m))
+    first = presses[0]
+    assert first.key is key and first.meant
+    lookahead = teacher.policy.gate_lookahead_s
+    # judged at most lookahead before the gate, pressed a human reaction time later
+    assert _gate_a_time_s() - lookahead - DT_S <= first.t_s - teacher.model.reaction_min_s
+    assert teacher.intended_log[0][2] == "gate A"
+
+
+# through the middle of both openings (A: y in (-1.5, 3), z in (4.5, 9); B: y in (-4, 0.5), z in (8.5, 13)):
+# y -0.5, z 6.75 at gate A climbing to 10.75 at gate B
+THROUGH = dict(y_m=-0.5, z_m=6.75, climb=4.0 / 15.0)
+
+
+def test_that_a_flight_through_both_openings_that_lands_on_target_gets_no_press():
+    assert _fly(_teacher(), _straight(**THROUGH, end_enu_m=SCENARIO.target_pos_enu_m)) == []
+
+
+@pytest.mark.parametrize("miss_enu_m, key", [((0.0, 0.0, -3.0), Key.UP), ((-2.0, 0.0, 0.0), Key.W),
+                                             ((0.0, 1.5, 0.0), Key.D),
+                                             ((-0.8, 0.0, -0.8), Key.W)])  # 1.13 m off, no axis past 0.9 m
+def test_that_a_landing_off_target_is_corrected_at_the_landing_press_time_of_the_next_flight(miss_enu_m, key):
+    teacher = _teacher()
+    landed = SCENARIO.target_pos_enu_m + np.array(miss_enu_m)
+    inside = _straight(**THROUGH, end_enu_m=landed)
+    assert _fly(teacher, inside) == []  # gates fine; the landing is judged once the flight is over
+    presses = _fly(teacher, inside)
+    assert [p.key for p in presses] == [key]
+    assert presses[0].t_s >= teacher.policy.landing_press_s + teacher.model.reaction_min_s
+
+
+def test_that_no_more_than_max_presses_are_meant_in_a_flight():
+    teacher = _teacher(max_presses_per_flight=1)
+    landed = SCENARIO.target_pos_enu_m + np.array([0.0, 0.0, -4.0])
+    _fly(teacher, _straight(0.5, 10.0, end_enu_m=landed))
+    presses = _fly(teacher, _straight(0.5, 10.0, end_enu_m=landed))  # landing and gate A both call for keys
+    assert len(presses) == 1 and len(teacher.intended_log) == 1
+
+
+def test_that_non_finite_samples_are_skipped_not_judged():
+    teacher = _teacher()
+    samples = _straight(0.5, 10.0)
+    broken = [TrajectorySample(s.t_s, np.full(3, np.nan), s.vel_enu_m_s) if 15 <= k <= 22 else s
+              for k, s in enumerate(samples)]
+    presses = _fly(teacher, broken)
+    assert presses and all(np.isfinite(p.t_s) for p in presses)
