@@ -30,8 +30,9 @@ region bounds). The QP's sparsity pattern is built once per problem shape, with 
 maps that write the Jacobians and the Hessian's diagonal straight into OSQP's CSC data
 arrays; every later solve only updates values in place and is warm-started (dz = 0 and
 the last multipliers; the first QP of each SQP from zero multipliers and OSQP's initial rho,
-so that a plan depends on theta and its first guess only, never on earlier solves: a
-restarted companion re-plans exactly what it would have planned, `journaled_plan`).
+so that a plan depends on theta and its first guess only, not on earlier solves, to
+round-off (1e-7 N: OSQP's workspace is updated, not set up again): a restarted companion
+re-plans what it would have planned, `journaled_plan`).
 
 Diagnostics: SQP iterations, the last OSQP status, and the KKT residual
 |grad J + A^T y|_inf of the nonlinear problem with the last QP's multipliers y.
@@ -321,14 +322,20 @@ class Planner:
     def journaled_plan(self, theta, u: np.ndarray) -> PlanResult:
         """The plan a journal recorded as its controls u (T+1, 4): the model's trajectory of u
         (bit for bit the plan that was solved, as every plan is a rollout of its u), made the
-        last plan, so that the next `solve` warm-starts from it exactly as it would have
-        without a restart. PlannerError if u is not a finite (T+1, 4) array."""
+        last plan, so that the next `solve` warm-starts from it as it would have without a
+        restart. PlannerError if u is not finite controls of shape (T+1, 4) within the thrust
+        bounds (or its trajectory is not finite); ValueError for a broken theta."""
         theta = self.family.check_theta(theta)
         u = np.asarray(u, dtype=float)
+        vp = self.vehicle
         if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
             raise PlannerError(f"a journaled plan needs finite controls of shape {(self.horizon + 1, NU)}, "
                                f"not {u.shape}")
-        x = rollout(self.x0, u, self.vehicle)
+        if np.any(u < vp.thrust_min_n - 1e-9) or np.any(u > vp.thrust_max_n + 1e-9):
+            raise PlannerError(f"journaled thrusts outside [{vp.thrust_min_n}, {vp.thrust_max_n}] N")
+        x = rollout(self.x0, u, vp)
+        if not np.all(np.isfinite(x)):
+            raise PlannerError("the journaled controls roll out to a non-finite trajectory")
         self.last = PlanResult(theta=theta, x=x, u=u.copy(), cost=self.cost(theta, x, u), ok=True, status="journaled",
                                sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0)
         return self.last
@@ -337,7 +344,8 @@ class Planner:
         """Plan for theta; warm-starts from `u_init`, else the last plan, else hover.
 
         If the warm-started SQP does not converge, a second solve from hover is tried
-        (settings.cold_restart) and the plan with the lower cost is kept; if that has not
+        (settings.cold_restart; not when the first was from hover) and the plan with the lower
+        cost is kept; if that has not
         converged either, a third from `fallback_u` (when set), kept if it converges or costs
         less: many theta have several local optima (hovering at the start, stopping short),
         and a warm start can sit in the wrong basin."""
@@ -349,12 +357,12 @@ class Planner:
         elif u_init is None:
             u_init = self.initial_guess()
         plan = self._sqp(theta, u_init, warm)
-        if not plan.ok and self.settings.cold_restart:
+        # a plan depends on its first guess only, so hover is tried once at most
+        from_hover = warm is None and np.array_equal(u_init, self.initial_guess())
+        if not plan.ok and self.settings.cold_restart and not from_hover:
             plan = _lower_cost(plan, self._sqp(theta, self.initial_guess()))
         if not plan.ok and self.fallback_u is not None:
             alt = self._sqp(theta, self.fallback_u)
-            if not alt.ok and self.settings.cold_restart:  # from hover again: the LQR gains it reuses have moved on
-                alt = _lower_cost(alt, self._sqp(theta, self.initial_guess()))
             if alt.ok or alt.cost < plan.cost:
                 plan = alt
         plan = replace(plan, solve_ms=1e3 * (time.perf_counter() - t_start))

@@ -95,7 +95,14 @@ class FlightRow:
 
 
 def _arr(text):
-    return None if text is None else np.array(json.loads(text), dtype=float)
+    """A journaled array, or None where there is none or it is not a rectangular array of numbers."""
+    if text is None:
+        return None
+    try:
+        arr = np.array(json.loads(text), dtype=float)
+    except (ValueError, TypeError):  # broken JSON, ragged or non-numeric rows
+        return None
+    return arr if arr.ndim >= 1 else None  # 'null' or a bare number
 
 
 class Store:

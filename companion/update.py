@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 
 import numpy as np
 
@@ -131,6 +132,14 @@ class Update:
             log.warning("resume: flight %d's journaled plan is not usable (%s)", row.k, err)
             return None
 
+    def _reject_presses(self, k: int, reason: str) -> None:
+        """Decide flight k without cuts: its presses cannot be cut against a plan that is not
+        known (journaled rejected, the station told), so nothing is lost silently."""
+        rows = [(p.seq, "rejected", math.nan, None, None) for p in self.store.presses(flight=k)]
+        self.store.decide_flight(k, rows, [], self.session.theta)
+        self.store.event("presses_rejected", f"flight {k}: {len(rows)} presses, {reason}")
+        self.announcer.say(SEV_WARNING, f"flight {k}: {len(rows)} presses not used, {reason}"[:50])
+
     def resume(self) -> int:
         """Rebuild the session from the journal; returns the next flight number."""
         flights = self.store.flights()
@@ -151,12 +160,15 @@ class Update:
         self.announcer.say(SEV_NOTICE, f"resumed: {len(self.session.learner.cuts)} cuts, flight {last.k}")
         self.announcer.flight_k = last.k
         flown = self._journaled_plan(last)  # also the next solve's warm start, as without the restart
+        if not last.decided and last.outcome is None:
+            self.store.end_flight(last.k, "interrupted", None, None, None, False)
         if not last.decided and flown is not None:
             # the interrupted flight: decide its journaled presses on the plan it flew
             self.session.plan = flown
-            if last.outcome is None:
-                self.store.end_flight(last.k, "interrupted", None, None, None, False)
             self.decide(last.k)
+        elif not last.decided:
+            self._reject_presses(last.k, "plan not journaled")
+            self.replan_or_keep()
         else:
             self.replan_or_keep()
         return last.k + 1

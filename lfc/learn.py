@@ -6,7 +6,8 @@
 --teacher sim is the simulated operator (companion.teacher.SimulatedOperator); eq6 is the
 researcher's reference, an operator who knows theta* (--theta-star, default
 companion.teacher.DEFAULT_THETA_STAR) and gives eq. 6's one best correction per flight
-without slips: the learner's own speed, apart from how a person teaches.
+without slips: the learner's own speed, apart from how a person teaches (--slip-rate and
+--seed, the simulated operator's, do not apply to it).
 
 The last stdout line with --json is one JSON object (see README.md). Exit 0 on success of
 the task, 1 if it was not learnt within --max-flights, 2 on bad input.
@@ -109,7 +110,8 @@ def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filte
                       "plan_median": median([t.plan_ms for t in timings]),
                       "cut_median": median([t.cut_ms for t in timings]),
                       "mve_median": median([t.mve_ms for t in timings])},
-        "filter": "on" if filter_on else "off", "slip_rate": slip_rate, "teacher": teacher,
+        "filter": "on" if filter_on else "off", "slip_rate": None if teacher == "eq6" else slip_rate,
+        "teacher": teacher,
     }
     if teacher == "eq6":
         summary["theta_star"] = operator.theta_star.tolist()

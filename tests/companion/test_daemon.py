@@ -277,46 +277,74 @@ def test_that_the_handshake_asks_again_only_while_px4_rejects_it_temporarily(dae
     assert any(t.startswith(f"{outcome}: start retries") for t in _texts(station))
 
 
-def _restarted(daemon, tmp_path):
-    """A second daemon on the same journal, as after a restart (a fresh session, planner and OSQP)."""
+def _restarted(daemon, store=None):
+    """A second daemon on the journal (default: the same one), as after a restart: a fresh
+    session, planner and OSQP."""
     from companion.daemon import Daemon
     from companion.filter import PassThroughFilter
     from companion.session import TeachingSession
 
     return Daemon(daemon.args, daemon.scenario, TeachingSession(daemon.scenario, "4d"), PassThroughFilter(),
-                  daemon.store, None)
+                  store or daemon.store, None)
 
 
-@pytest.mark.parametrize("restart", ["after_the_update", "before_the_update"])
-def test_that_a_restart_plans_the_next_flight_exactly_as_without_it(daemon_and_station, tmp_path, restart):
-    from companion.session import Correction
+def _close(d):
+    d.vehicle.close()
+    d.gcs.close()
 
-    daemon, _ = daemon_and_station
+
+def _second_flight_flown(daemon):
+    """Flight 1 decided; flight 2 flown (one climb press) and journaled, not yet decided."""
     session = daemon.session
-    # flight 1's plan flown on, then a second flight's press: the next plan is warm-started from flight 2's
     daemon.update.decide(1)
     plan = session.plan
     daemon.store.begin_flight(2, plan.theta, session.learner.volume, 1, plan.status, plan.ok, plan.x, plan.u)
     daemon.store.add_press(8, 2, int(Key.UP), 3.0, session.step_of(3.0), None, pr.GCS_SYS_ID, 190)
     daemon.store.end_flight(2, "flown", None, None, None, False)
-    if restart == "after_the_update":
-        daemon.update.decide(2)
-    else:  # what the uninterrupted session would have planned, on a copy of this session
-        twin = _restarted(daemon, tmp_path)
-        twin.session.learner.restore(daemon.store.active_cuts())
-        twin.session.plan = twin.session.planner.journaled_plan(plan.theta, plan.u)
-        twin.session.update([Correction(Key.UP, 3.0, session.step_of(3.0))])
-    expected = session.plan if restart == "after_the_update" else twin.session.plan
-    again = _restarted(daemon, tmp_path)
+
+
+@pytest.mark.parametrize("restart", ["after_the_update", "before_the_update"])
+def test_that_a_restart_plans_the_next_flight_as_without_it(daemon_and_station, tmp_path, restart):
+    import sqlite3
+
+    from companion.store import Store
+
+    daemon, _ = daemon_and_station
+    _second_flight_flown(daemon)
+    copy = None
+    if restart == "before_the_update":  # the journal as a kill -9 before flight 2's update leaves it
+        copy = tmp_path / "copy.db"
+        with sqlite3.connect(str(copy)) as dst:
+            daemon.store.db.backup(dst)
+    daemon.update.decide(2)  # what the uninterrupted companion plans for flight 3
+    expected = daemon.session.plan
+    store = Store(copy) if copy else None
+    again = _restarted(daemon, store)
     try:
         assert again.update.resume() == 3
-        assert len(again.session.learner.cuts) == 2 and np.array_equal(again.session.theta, expected.theta)
+        assert len(again.session.learner.cuts) == 2
+        np.testing.assert_allclose(again.session.theta, expected.theta, rtol=0, atol=1e-9)
         # the same plan to round-off (before warm-starting from the flown plan: up to 0.6 m apart)
         assert np.abs(again.session.plan.u - expected.u).max() < 1e-6
         assert np.abs(again.session.plan.x - expected.x).max() < 1e-6
     finally:
-        again.vehicle.close()
-        again.gcs.close()
-        if restart == "before_the_update":
-            twin.vehicle.close()
-            twin.gcs.close()
+        _close(again)
+        if store:
+            store.close()
+
+
+@pytest.mark.parametrize("plan_u", [None, "[[1, 2], [3]]", "[1, 2, 3]", "[[1e9, 1e9, 1e9, 1e9]]"])
+def test_that_an_interrupted_flight_without_a_usable_plan_has_its_presses_rejected_not_lost(
+        daemon_and_station, plan_u):
+    daemon, station = daemon_and_station
+    daemon.store.db.execute("UPDATE flights SET plan_u = ? WHERE k = 1", (plan_u,))
+    again = _restarted(daemon)
+    try:
+        assert again.update.resume() == 2
+        flight = daemon.store.flights()[0]
+        assert flight.decided and flight.outcome == "interrupted"
+        assert [p.verdict for p in daemon.store.presses(flight=1)] == ["rejected"]
+        assert daemon.store.active_cuts() == [] and again.session.learner.cuts == []
+        assert any("not used, plan not journaled" in t for t in _texts(station))
+    finally:
+        _close(again)

@@ -90,7 +90,11 @@ def test_that_no_more_than_max_presses_are_meant_in_a_flight():
 def test_that_non_finite_samples_are_skipped_not_judged():
     teacher = _teacher()
     samples = _straight(0.5, 10.0)
-    broken = [TrajectorySample(s.t_s, np.full(3, np.nan), s.vel_enu_m_s) if 15 <= k <= 22 else s
+    # gate A comes into the 0.5 s look-ahead at x -8.2 (sample 13): those samples are broken
+    judging = [k for k, s in enumerate(samples) if -8.2 <= s.pos_enu_m[0] < -6.0]
+    broken = [TrajectorySample(s.t_s, np.full(3, np.nan), s.vel_enu_m_s) if k in judging else s
               for k, s in enumerate(samples)]
     presses = _fly(teacher, broken)
-    assert presses and all(np.isfinite(p.t_s) for p in presses)
+    # judged on the first finite sample after them, still before the gate (a NaN crossing gives no key)
+    assert presses[0].key is Key.DOWN and teacher.intended_log[0][2] == "gate A"
+    assert all(np.isfinite(p.t_s) for p in presses)
