@@ -37,7 +37,7 @@ class TrajectorySample:
 class TeachingPolicy:
     """When the simulated operator presses, in one place (units in the names)."""
 
-    gate_lookahead_s: float = 0.5  # judges a gate when the drone is this long (at its speed) before it
+    gate_lookahead_s: float = 0.7  # judges a gate when the drone is this long (at its speed) before it
     gate_margin_m: float = 0.3  # wants the crossing this far inside the opening's edges
     landing_margin_m: float = 0.9  # a landing further than this (per axis) off the target is a miss
     landing_press_s: float = 2.8  # a landing missed last flight is corrected at this time of the next

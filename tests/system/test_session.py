@@ -36,8 +36,9 @@ def test_that_the_paper_scenario_is_learnt_with_20_percent_slips_and_the_filter_
     # 0.5 s offboard timeout in sim time), the demo's teacher seed, up to 20 flights.
     # Learning is chaotic in press timing (issue 2 notes), and live timing is never the offline
     # one, so the seed is one whose offline session learns under every timing perturbation
-    # tried (50 Hz samples, 3 draws of 0.05 s jitter: 8, 8, 9, 8 flights) and that learnt in
-    # each of 3 live runs (8 flights); the teacher's seed 0 learnt in about half of its live runs.
+    # tried (as flown, 50 Hz samples, 3 draws of 0.05 s jitter: 8 flights each, with the 0.7 s
+    # gate look-ahead) and that learnt in each of its live runs (8 flights with the 0.5 s
+    # look-ahead, 9 with 0.7 s); the teacher's seed 0 learnt in about half of its live runs.
     system.sitl(speed="5")
     comp = system.companion("--max-flights", "20", "--filter", "on")
     teacher = system.teacher("--slip-rate", "0.2", "--seed", str(DEMO_TEACHER_SEED))
