@@ -351,14 +351,13 @@ class Planner:
         and a warm start can sit in the wrong basin."""
         t_start = time.perf_counter()
         theta = self.family.check_theta(theta)
-        warm = None
+        warm, from_hover = None, False
         if u_init is None and self.last is not None:
             warm = self.last.x, self.last.u
         elif u_init is None:
-            u_init = self.initial_guess()
+            u_init, from_hover = self.initial_guess(), True
         plan = self._sqp(theta, u_init, warm)
         # a plan depends on its first guess only, so hover is tried once at most
-        from_hover = warm is None and np.array_equal(u_init, self.initial_guess())
         if not plan.ok and self.settings.cold_restart and not from_hover:
             plan = _lower_cost(plan, self._sqp(theta, self.initial_guess()))
         if not plan.ok and self.fallback_u is not None:
@@ -479,7 +478,7 @@ class Planner:
 
     def _qp(self, q, y_warm):
         """One QP solve: set up on the first call, afterwards updated in place and
-        warm-started (dz = 0 and the last multipliers)."""
+        warm-started (dz = 0 and multipliers y_warm: the last QP's, zero for an SQP's first)."""
         s = self.settings
         if self._solver is None:
             p = sp.csc_matrix((self._px.copy(), self._p_indices.copy(), self._p_indptr.copy()),
@@ -493,8 +492,5 @@ class Planner:
                                rho=s.osqp_rho)
         else:
             self._solver.update(q=q, l=self._lo.copy(), u=self._hi.copy(), Px=self._px.copy(), Ax=self._ax.copy())
-        if y_warm is not None:
-            self._solver.warm_start(x=self._zero, y=y_warm)
-        else:
-            self._solver.warm_start(x=self._zero)
+        self._solver.warm_start(x=self._zero, y=y_warm)
         return self._solver.solve(raise_error=False)

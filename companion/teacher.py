@@ -83,8 +83,7 @@ class SimulatedOperator:
                 self.intended_log.append((key, t_press, reason))
                 self._pending.extend(self.model.realise(key, t_press, self.rng))
                 self._pending.sort(key=lambda p: p.t_s)
-        due = [p for p in self._pending if p.t_s <= sample.t_s]
-        self._pending = [p for p in self._pending if p.t_s > sample.t_s]
+        due, self._pending = _take_due(self._pending, sample.t_s)
         return due
 
     def end_flight(self) -> list[Press]:
@@ -187,13 +186,17 @@ class Eq6Operator:
         self._pending = [Press(key, t_s, True)]
 
     def observe(self, sample: TrajectorySample) -> list[Press]:
-        due = [p for p in self._pending if p.t_s <= sample.t_s]
-        self._pending = [p for p in self._pending if p.t_s > sample.t_s]
+        due, self._pending = _take_due(self._pending, sample.t_s)
         return due
 
     def end_flight(self) -> list[Press]:
         due, self._pending = self._pending, []
         return due
+
+
+def _take_due(pending: list[Press], t_s: float) -> tuple[list[Press], list[Press]]:
+    """(presses whose time has come by t_s, those still to come), each in its order."""
+    return [p for p in pending if p.t_s <= t_s], [p for p in pending if p.t_s > t_s]
 
 
 def plan_samples(plan_x: np.ndarray, dt_s: float) -> list[TrajectorySample]:

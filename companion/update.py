@@ -166,9 +166,8 @@ class Update:
             # the interrupted flight: decide its journaled presses on the plan it flew
             self.session.plan = flown
             self.decide(last.k)
-        elif not last.decided:
-            self._reject_presses(last.k, "plan not journaled")
-            self.replan_or_keep()
         else:
+            if not last.decided:
+                self._reject_presses(last.k, "plan not journaled")
             self.replan_or_keep()
         return last.k + 1
