@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+from lfc.learn import seed_int  # the same seed check as `lfc learn`
+
 # the simulated operator's seed: its offline session learns under every press-timing perturbation
 # tried (learning is chaotic in press timing, and live timing is never the offline one; README.md)
 DEMO_TEACHER_SEED = 7
@@ -94,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slip-rate", type=float, default=0.2)
     p.add_argument("--max-flights", type=int, default=20)
     p.add_argument("--filter", choices=("on", "off"), default="on")
-    p.add_argument("--seed", type=int, default=DEMO_TEACHER_SEED, help="the simulated operator's seed")
+    p.add_argument("--seed", type=seed_int, default=DEMO_TEACHER_SEED, help="the simulated operator's seed")
     p.add_argument("--timeout", type=float, default=270.0, help="wall seconds for the session")
     return p
 

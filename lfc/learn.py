@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slip-rate", type=_probability, default=0.2, help="operator error rate (0 = no slips)")
     p.add_argument("--filter", choices=("on", "off"), default="on", help="correction filter (models/filter.onnx)")
     p.add_argument("--filter-model", default=None, help="path of the ONNX filter (default models/filter.onnx)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="the simulated operator's seed (a non-negative integer)")
     p.add_argument("--max-flights", type=_positive_int, default=20)
     p.add_argument("--combine-cuts", action="store_true",
                    help="sum a flight's corrections into one cut (the reference implementation's choice)")
@@ -59,14 +59,23 @@ def _weights(text: str) -> tuple[float, ...]:
     return values
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int) -> int:
     try:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}: {text!r}")
     return v
+
+
+def seed_int(text: str) -> int:
+    """A seed as numpy's generators take it: a non-negative integer (every `lfc` --seed)."""
+    return _int_at_least(text, 0)
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
 
 
 def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filter_on: bool = True,

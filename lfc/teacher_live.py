@@ -21,6 +21,7 @@ import sys
 import time
 
 from companion import protocol as pr
+from lfc.learn import seed_int  # the same seed check as `lfc learn`
 
 OVERRIDE_RESUME_S = 2.0  # how long the operator looks at a takeover before it presses start
 
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", default="udpin:0.0.0.0:14550", metavar="URL", help="the station link (listen here)")
     p.add_argument("--scenario", default="paper")
     p.add_argument("--slip-rate", type=float, default=0.2)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--signing-key", default=None, metavar="FILE")
     p.add_argument("--no-start", action="store_true", help="do not send USER_2 start")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")

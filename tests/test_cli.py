@@ -47,6 +47,15 @@ def test_that_bad_learn_arguments_exit_2(args):
     assert res.returncode == 2 and "usage" in res.stderr
 
 
+@pytest.mark.parametrize("subcommand", ["learn", "teacher", "demo", "train"])
+@pytest.mark.parametrize("seed", ["-1", "7.5"])
+def test_that_every_seed_option_rejects_what_numpy_cannot_seed_with_exit_2(subcommand, seed):
+    # a negative seed used to reach numpy's SeedSequence and end in a traceback (exit 1)
+    res = _lfc(subcommand, "--seed", seed)
+    assert res.returncode == 2, res.stderr
+    assert "--seed" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_that_learn_help_exits_0():
     res = _lfc("learn", "--help")
     assert res.returncode == 0 and "--scenario" in res.stdout

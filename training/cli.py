@@ -14,13 +14,14 @@ import sys
 from pathlib import Path
 
 from companion.filter import DEFAULT_MODEL_PATH
+from lfc.learn import seed_int  # the same seed check as `lfc learn`
 
 MISSING_EXTRA = "lfc train needs the 'train' extra: pip install -e '.[train]'"
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfc train", description="train and export the correction filter (paper III.A)")
-    p.add_argument("--seed", type=int, default=0, help="seed of data, split and network (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of data, split and network (default 0)")
     p.add_argument("--n", type=int, default=288, help="number of generated samples (default 288, as the paper)")
     p.add_argument("--out", type=Path, default=DEFAULT_MODEL_PATH, help="ONNX file to write (default models/filter.onnx)")
     p.add_argument("--png", type=Path, default=None, help="learning-curve PNG (default out/train/learning_curve.png)")
