@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(message)s")
     from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, FilterError, PassThroughFilter
+    from companion.planner import PlannerError
     from companion.scenario import ScenarioError, load_scenario
     from companion.session import TeachingSession
 
@@ -184,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         key = load_signing_key(args.signing_key) if args.signing_key else None
         store = Store(args.state)
+        store.check_readable()
     except FilterError as err:
         print(f"lfc companion: error: {err}\n(refusing to start; `--filter off` runs without the filter)",
               file=sys.stderr)
@@ -200,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         store.set_meta(name, value)
     store.set_meta("filter", args.filter)
-    session = TeachingSession(scenario, args.cost)
+    try:
+        session = TeachingSession(scenario, args.cost)
+    except PlannerError as err:  # no finite first plan, not even hovering: the scenario cannot be flown
+        print(f"lfc companion: error: cannot plan for scenario {scenario.name}: {err}", file=sys.stderr)
+        return 2
     try:
         daemon = Daemon(args, scenario, session, correction_filter, store, key)
     except LinkError as err:

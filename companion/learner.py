@@ -85,6 +85,8 @@ class Learner:
         h, b = np.vstack([h, cut.normal]), np.append(b, cut.offset)
         try:
             ellipsoid = mve(h, b, start=self.ellipsoid)
+        except ValueError as err:  # scipy's LP refuses data it cannot scale (a cut of 1e308 from a damaged journal)
+            return CutOutcome(cut, False, f"ellipsoid solver failed: {err}")
         except MVEError as err:
             _, radius = chebyshev_centre(h, b)
             if radius <= MIN_INTERIOR_RADIUS:

@@ -403,7 +403,11 @@ class Planner:
             self._px[self._px_diag_pos] = d
             grad = self._cost_grad(theta, x, u)
             self._fill_bounds(x, u)
-            res = self._qp(grad, y_prev)
+            try:
+                res = self._qp(grad, y_prev)
+            except osqp.OSQPException as err:  # e.g. non-finite or non-convex data (a broken scenario)
+                status = osqp_status = f"qp_failed: OSQP error {err}"
+                break
             osqp_status = res.info.status
             if res.info.status_val not in _USABLE_QP or not np.all(np.isfinite(res.x)):
                 status = f"qp_failed: {osqp_status}"
@@ -485,11 +489,12 @@ class Planner:
                               shape=(self.n_var, self.n_var))
             a = sp.csc_matrix((self._ax.copy(), self._a_indices.copy(), self._a_indptr.copy()),
                               shape=(self.n_con, self.n_var))
-            self._solver = osqp.OSQP()
-            self._solver.setup(P=p, q=q, A=a, l=self._lo.copy(), u=self._hi.copy(), verbose=False,
-                               warm_starting=True, polishing=False, eps_abs=s.osqp_eps_abs,
-                               eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True,
-                               rho=s.osqp_rho)
+            solver = osqp.OSQP()
+            solver.setup(P=p, q=q, A=a, l=self._lo.copy(), u=self._hi.copy(), verbose=False,
+                         warm_starting=True, polishing=False, eps_abs=s.osqp_eps_abs,
+                         eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True,
+                         rho=s.osqp_rho)
+            self._solver = solver  # only once set up: a failed setup is tried again next time
         else:
             self._solver.update(q=q, l=self._lo.copy(), u=self._hi.copy(), Px=self._px.copy(), Ax=self._ax.copy())
         self._solver.warm_start(x=self._zero, y=y_warm)

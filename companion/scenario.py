@@ -15,6 +15,10 @@ from pathlib import Path
 import numpy as np
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+# plausible ranges (a value beyond them is a typo, and breaks the planner's numerics)
+MAX_ABS = 1e4  # any coordinate or size, m
+MAX_DT_S = 1.0  # the Euler step of eq. 5 (the paper's is 0.1 s)
+MAX_WEIGHT = 1e4  # a terminal weight of eq. 11 (>= 0: h must be convex)
 
 
 class ScenarioError(ValueError):
@@ -131,20 +135,25 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioError(f"{source}: missing field '{where}{key}'")
         return table[key]
 
-    def number(table, key, where, positive=False):
+    def number(table, key, where, positive=False, low=-MAX_ABS, high=MAX_ABS):
         v = get(table, key, where)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ScenarioError(f"{source}: field '{where}{key}' must be a finite number, got {v!r}")
         if positive and v <= 0:
             raise ScenarioError(f"{source}: field '{where}{key}' must be positive, got {v!r}")
+        if not low <= v <= high:
+            span = f"(0, {high:g}]" if positive else f"[{low:g}, {high:g}]"
+            raise ScenarioError(f"{source}: field '{where}{key}' must be in {span}, got {v!r}")
         return float(v)
 
     def vector(table, key, where, n):
         v = get(table, key, where)
         ok = isinstance(v, list) and len(v) == n and all(
-            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v)
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and abs(c) <= MAX_ABS
+            for c in v)
         if not ok:
-            raise ScenarioError(f"{source}: field '{where}{key}' must be {n} finite numbers, got {v!r}")
+            raise ScenarioError(f"{source}: field '{where}{key}' must be {n} finite numbers within "
+                                f"±{MAX_ABS:g}, got {v!r}")
         return np.array(v, dtype=float)
 
     def unit_quat(table, key, where):
@@ -176,7 +185,8 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     inside(start_pos, "start.pos_enu_m")
     inside(target_pos, "target.pos_enu_m")
     weights_table = data.get("terminal_weights", {})
-    weights = {k: number(weights_table, k, "terminal_weights.") if k in weights_table else 10.0
+    weights = {k: number(weights_table, k, "terminal_weights.", low=0.0, high=MAX_WEIGHT) if k in weights_table
+               else 10.0
                for k in ("pos", "vel", "att", "rate")}
     gates = []
     raw_gates = get(data, "gates", "")
@@ -200,7 +210,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     return Scenario(
         name=str(data.get("name", Path(source).stem)),
         horizon_steps=horizon,
-        dt_s=number(data, "dt_s", "", positive=True),
+        dt_s=number(data, "dt_s", "", positive=True, high=MAX_DT_S),
         landing_tolerance_m=number(data, "landing_tolerance_m", "", positive=True),
         region_lo_m=region_lo, region_hi_m=region_hi,
         start_pos_enu_m=start_pos, start_quat_wxyz=unit_quat(start, "quat_wxyz", "start."),

@@ -23,6 +23,7 @@ or "interrupted") and stays so once its presses are decided (version 1 overwrote
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 import threading
 import time
@@ -32,6 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from companion.hyperplane import Hyperplane
+from companion.keys import Key
+
+VALID_KEYS = frozenset(int(k) for k in Key)
 
 SCHEMA_VERSION = 2
 
@@ -186,9 +190,25 @@ class Store:
         rows = self.db.execute("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
                                "flown, gates_passed, landing_error_m, success, decided_wall FROM flights "
                                "ORDER BY k").fetchall()
-        return [FlightRow(r[0], json.loads(r[1]), r[2], r[3], r[4], _arr(r[5]), _arr(r[6]), r[7], r[8], _arr(r[9]),
-                          None if r[10] is None else json.loads(r[10]), r[11],
-                          None if r[12] is None else bool(r[12]), r[13] is not None) for r in rows]
+        return [FlightRow(r[0], self._parse(f"flight {r[0]}'s theta", json.loads, r[1]), r[2], r[3], r[4], _arr(r[5]),
+                          _arr(r[6]), r[7], r[8], _arr(r[9]),
+                          None if r[10] is None else self._parse(f"flight {r[0]}'s gates_passed", json.loads, r[10]),
+                          r[11], None if r[12] is None else bool(r[12]), r[13] is not None) for r in rows]
+
+    def check_readable(self) -> None:
+        """Read every row resume reads; StoreError naming the first corrupt one (checked before
+        the daemon starts, so that a damaged journal is refused, and kept as it is)."""
+        self.flights()
+        self.presses()
+        self.active_cuts()
+
+    def _parse(self, what: str, parse, text):
+        """parse(text), or StoreError naming the row: a journal edited or damaged by hand is
+        refused with a message (and left as it is), never a traceback."""
+        try:
+            return parse(text)
+        except (ValueError, TypeError) as err:
+            raise StoreError(f"state file {self.path}: {what} is corrupt ({type(err).__name__}: {err})") from None
 
     # --- presses ----------------------------------------------------------------------
     def add_press(self, seq: int, flight: int, key: int, t_s: float, step: int, rx_boot_ms: int | None,
@@ -215,6 +235,9 @@ class Store:
         q = "SELECT seq, flight, key, t_s, step, verdict, probability FROM presses"
         rows = self.db.execute(q + (" WHERE flight = ?" if flight is not None else "") + " ORDER BY t_s, id",
                                (flight,) if flight is not None else ()).fetchall()
+        for r in rows:
+            if r[2] not in VALID_KEYS or not isinstance(r[3], (int, float)) or not math.isfinite(r[3]):
+                raise StoreError(f"state file {self.path}: press {r[0]} is corrupt (key {r[2]!r}, t_s {r[3]!r})")
         return [PressRow(*r) for r in rows]
 
     def decide_flight(self, k: int, verdicts: list[tuple[int, str, float, int | None, float | None]],
@@ -238,8 +261,13 @@ class Store:
 
     def active_cuts(self) -> list[Hyperplane]:
         """The applied cuts still in force, in the order they were applied."""
-        rows = self.db.execute("SELECT normal, offset, steps FROM cuts WHERE active = 1 ORDER BY id").fetchall()
-        return [Hyperplane(np.array(json.loads(n), dtype=float), float(o), tuple(json.loads(s))) for n, o, s in rows]
+        rows = self.db.execute("SELECT id, normal, offset, steps FROM cuts WHERE active = 1 ORDER BY id").fetchall()
+
+        def cut(row):
+            _, n, o, s = row
+            return Hyperplane(np.array(json.loads(n), dtype=float), float(o), tuple(map(int, json.loads(s))))
+
+        return [self._parse(f"cut {r[0]}", cut, r) for r in rows]
 
     def undo_cut(self) -> bool:
         """Deactivate the last active cut; False if there is none."""

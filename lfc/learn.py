@@ -153,12 +153,16 @@ def main(argv: list[str]) -> int:
             parser.error(f"--theta-star: cost {args.cost} has {cost_family(args.cost).dim} weights, "
                          f"got {len(args.theta_star)}")
     from companion.filter import FilterError
+    from companion.planner import PlannerError
     from companion.scenario import ScenarioError
     try:
         summary, records = run(args.scenario, args.cost, args.slip_rate, args.filter == "on", args.seed,
                                args.max_flights, args.combine_cuts, args.filter_model, args.teacher, args.theta_star)
     except (ScenarioError, FilterError) as err:
         print(f"lfc learn: {err}", file=sys.stderr)
+        return 2
+    except PlannerError as err:  # no finite plan at all, not even from hover: the scenario cannot be flown
+        print(f"lfc learn: cannot plan for scenario {args.scenario}: {err}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(summary))

@@ -176,3 +176,12 @@ def test_that_the_eq6_teacher_keeps_theta_star_inside_every_cut_of_the_offline_l
     presses = [p for r in records for p in r.presses]
     assert len(presses) == len(records) - 1 and all(p.meant for p in presses)  # one per flight taught
     assert session.learner.cuts and all(c.contains(theta_star, tol=1e-9) for c in session.learner.cuts)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow on the way, expected here
+def test_that_a_cut_too_large_for_the_ellipsoid_solver_is_rejected_not_raised():
+    # finite but absurd (a damaged journal's normal): scipy's LP raised ValueError through resume
+    learner = Learner(cost_family("4d"))
+    out = learner.add_cut(Hyperplane(np.array([1e308, 1e308, 0.0, 0.0]), 0.0, (10,)))
+    assert not out.accepted and "ellipsoid solver failed" in out.reason
+    assert learner.cuts == [] and np.allclose(learner.theta, cost_family("4d").omega0_centre)

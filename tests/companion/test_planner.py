@@ -171,3 +171,19 @@ def test_that_a_plan_depends_only_on_theta_and_its_first_guess_not_on_earlier_so
     p_used, p_fresh = used.solve(theta_b), fresh.solve(theta_b)
     assert p_used.status == p_fresh.status and p_used.sqp_iterations == p_fresh.sqp_iterations
     assert np.abs(p_used.u - p_fresh.u).max() < 1e-6 and np.abs(p_used.x - p_fresh.x).max() < 1e-6
+
+
+def test_that_an_osqp_error_is_a_failed_plan_not_an_exception(monkeypatch):
+    # OSQP raises (not returns a status) on data it cannot set up, e.g. a non-convex P: that used to
+    # escape the planner and end the daemon in a traceback (a fuzzing review's absurd scenario)
+    import osqp
+
+    planner = Planner(load_scenario("paper"), "4d")
+
+    def broken(q, y_warm):
+        raise osqp.OSQPException(4)
+
+    monkeypatch.setattr(planner, "_qp", broken)
+    plan = planner.solve(planner.family.omega0_centre)
+    assert not plan.ok and plan.status.startswith("qp_failed: OSQP error")
+    assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u))

@@ -75,3 +75,46 @@ def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
     assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
     s.close()
     assert [f.decided for f in Store(path).flights()] == [True, False]  # reopening does not migrate again
+
+
+def _journal_with_one_decided_flight(path):
+    s = Store(path)
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.add_press(1, 1, 3, 1.0, 10, None, 255, 190)
+    h = Hyperplane(np.array([0.6, 0.8, 0.0, 0.0]), 0.5, (10,))
+    s.decide_flight(1, [(1, "accepted", 0.9, None, None)], [(h, True, "applied")], [0, 0, 0, 0.25])
+    s.close()
+
+
+@pytest.mark.parametrize("sql,what", [
+    ("UPDATE cuts SET normal = '[0.6, 0.8'", "cut 1"),
+    ("UPDATE cuts SET normal = '\"abc\"'", "cut 1"),
+    ("UPDATE cuts SET steps = '[\"x\"]'", "cut 1"),
+    ("UPDATE flights SET theta = 'not json'", "flight 1's theta"),
+    ("UPDATE flights SET gates_passed = '[tru'", "flight 1's gates_passed"),
+    ("UPDATE presses SET key = 99", "press 1"),
+    ("UPDATE presses SET t_s = 'soon'", "press 1"),
+])
+def test_that_a_damaged_journal_is_refused_naming_the_row_and_kept(tmp_path, sql, what):
+    # each of these ended resume in a traceback (a fuzzing review edited the journal by hand)
+    path = tmp_path / "s.db"
+    _journal_with_one_decided_flight(path)
+    db = sqlite3.connect(str(path))
+    db.execute(sql)
+    db.commit()
+    db.close()
+    before = path.read_bytes()
+    s = Store(path)
+    with pytest.raises(StoreError, match=f"{what} is corrupt"):
+        s.check_readable()
+    s.close()
+    assert path.read_bytes() == before  # nothing rewritten: the integrator can inspect or repair it
+
+
+def test_that_a_sound_journal_reads_back(tmp_path):
+    path = tmp_path / "s.db"
+    _journal_with_one_decided_flight(path)
+    s = Store(path)
+    s.check_readable()
+    assert len(s.active_cuts()) == 1 and s.presses()[0].key == 3
+    s.close()
