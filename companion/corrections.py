@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from companion import protocol as pr
 from companion.announce import SEV_WARNING, Announcer
-from companion.link import Endpoint, SourceRates, command_ack, mavlink
+from companion.link import Endpoint, SourceRates, TokenBucket, command_ack, mavlink
 from companion.store import Store, StoreError
 from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
@@ -29,6 +29,16 @@ log = logging.getLogger("lfc.companion")
 GCS_LOST_S = 3.0  # wall: no station heartbeat for this long -> station lost
 GCS_RATE_HZ, GCS_BURST = 200.0, 400.0  # messages per second taken from each sender on the station link
 CMD_RATE_HZ, CMD_BURST = 50.0, 100.0  # commands per second for the companion, per sender
+# ... and from all senders together: a flood from many source ports cannot get past the per-sender
+# limit by rotating addresses (the per-sender buckets remember only the last few senders)
+CMD_RATE_ALL_HZ, CMD_BURST_ALL = 100.0, 200.0
+MAX_PRESSES_PER_FLIGHT = 100  # a person makes a handful; beyond this, presses are denied, not journaled
+# setpoint messages are never passed on to the vehicle: in offboard the companion is its only source
+# (a station's setpoint would fight the stream, and its fields are not checked)
+STATION_SETPOINT_IDS = frozenset((mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+                                  mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+                                  mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+                                  mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET))
 
 
 @dataclass(frozen=True)
@@ -62,6 +72,8 @@ class StationInput:
         self.last_gcs_hb = -math.inf
         self._gcs_rate = SourceRates(GCS_RATE_HZ, GCS_BURST)  # per sender address
         self._cmd_rate = SourceRates(CMD_RATE_HZ, CMD_BURST)
+        self._cmd_rate_all = TokenBucket(CMD_RATE_ALL_HZ, CMD_BURST_ALL)
+        self._flight_presses = (0, 0)  # (flight k, presses journaled for it by this process)
 
     def rx_loop(self, stop: threading.Event) -> None:
         """The station-rx thread: every message from the station, until `stop`."""
@@ -96,11 +108,16 @@ class StationInput:
                 if not self._cmd_rate.allow(getattr(msg, "src_addr", None), now):
                     self.counters["gcs_command_rate_limited"] += 1
                     return
+                if not self._cmd_rate_all.allow(now):
+                    self.counters["gcs_command_rate_limited_all"] += 1
+                    return
                 self._on_command(msg)
             else:
                 self.counters["gcs_ignored_for_companion"] += 1
             return
-        if tsys is None or tcomp in (0, VEHICLE_COMP_ID) or tcomp is None:
+        if kind in STATION_SETPOINT_IDS:
+            self.counters["gcs_setpoint_not_forwarded"] += 1
+        elif tsys is None or tcomp in (0, VEHICLE_COMP_ID) or tcomp is None:
             self.vehicle.link.forward(msg.get_msgbuf())  # the station's messages for the vehicle
         else:
             self.counters["gcs_wrong_target"] += 1
@@ -117,10 +134,11 @@ class StationInput:
             self.counters["gcs_unsupported_command"] += 1
             self._ack(msg, pr.UNSUPPORTED)
 
-    def _deny(self, msg, denied: pr.Denied) -> None:
+    def _deny(self, msg, denied: pr.Denied, say: bool = True) -> None:
         self.counters[f"denied_{denied.reason.name.lower()}"] += 1
         self._ack(msg, pr.DENIED, denied.reason, denied.seq)
-        self.announcer.say(SEV_WARNING, f"denied: {denied.text}"[:50])
+        if say:
+            self.announcer.say(SEV_WARNING, f"denied: {denied.text}"[:50])
 
     def _on_press(self, msg) -> None:
         req = pr.parse_press(msg.param1, msg.param2, msg.param3, msg.param4, self.flight_duration_s)
@@ -142,6 +160,13 @@ class StationInput:
                     self._deny(msg, pr.Denied(pr.DenyReason.WRONG_FLIGHT, f"press for flight {req.flight}, "
                                               f"flying {w.k}", req.seq))
                     return
+                k, n = self._flight_presses
+                n = n if k == w.k else 0
+                if n >= MAX_PRESSES_PER_FLIGHT:
+                    self._deny(msg, pr.Denied(pr.DenyReason.TOO_MANY, f"more than {MAX_PRESSES_PER_FLIGHT} "
+                                              "presses this flight", req.seq), say=n == MAX_PRESSES_PER_FLIGHT)
+                    self._flight_presses = (w.k, MAX_PRESSES_PER_FLIGHT + 1)  # said once per flight
+                    return
                 snap = self.vehicle.snapshot
                 rx_ms = snap.t_boot_ms if snap is not None else None
                 t_s = req.t_s
@@ -150,6 +175,7 @@ class StationInput:
                 step = self.session.step_of(t_s)
                 self.store.add_press(req.seq, w.k, int(req.key), t_s, step, rx_ms, msg.get_srcSystem(),
                                      msg.get_srcComponent())
+                self._flight_presses = (w.k, n + 1)
         except StoreError as err:
             log.error("%s", err)
             self._deny(msg, pr.Denied(pr.DenyReason.STORE_FAILED, "journal write failed", req.seq))

@@ -46,6 +46,7 @@ class DenyReason(enum.IntEnum):
     BAD_STATE = 7  # the action is not possible in the session's state
     NOTHING_TO_UNDO = 8
     STORE_FAILED = 9  # the journal could not be written: nothing was acted on
+    TOO_MANY = 10  # the flight already has MAX_PRESSES_PER_FLIGHT presses (a flood, not a person)
 
 
 class Action(enum.IntEnum):

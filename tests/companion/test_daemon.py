@@ -348,3 +348,61 @@ def test_that_an_interrupted_flight_without_a_usable_plan_has_its_presses_reject
         assert any("not used, plan not journaled" in t for t in _texts(station))
     finally:
         _close(again)
+
+
+# --- floods and setpoints from the station (found by a fuzzing review) --------------------------
+
+def _packed(msg, src=(pr.GCS_SYS_ID, 190), src_addr=("127.0.0.1", 40000)):
+    """`msg` as the station-rx thread hands it on: packed by a sender, parsed, with its address."""
+    from companion.link import mavlink
+
+    buf = msg.pack(mavlink.MAVLink(None, srcSystem=src[0], srcComponent=src[1]))
+    parsed = mavlink.MAVLink(None).parse_buffer(buf)[0]
+    parsed.src_addr = src_addr
+    return parsed
+
+
+def test_that_a_setpoint_from_the_station_is_not_passed_to_the_vehicle(daemon_and_station):
+    from companion.link import mavlink
+
+    daemon, _ = daemon_and_station
+    forwarded = daemon.station.vehicle.link.counters
+    nan = math.nan
+    setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+    before = forwarded["tx_forwarded"]
+    daemon.station._on_gcs(_packed(setpoint), time.monotonic())
+    assert forwarded["tx_forwarded"] == before and daemon.station.counters["gcs_setpoint_not_forwarded"] == 1
+    command = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 33, 0, 0, 0, 0, 0, 0)
+    daemon.station._on_gcs(_packed(command), time.monotonic())
+    assert forwarded["tx_forwarded"] == before + 1  # other messages for the vehicle still go through
+
+
+def test_that_a_flood_of_presses_journals_at_most_the_flight_cap_and_says_so_once(daemon_and_station):
+    from companion.corrections import MAX_PRESSES_PER_FLIGHT, FlightWindow
+
+    daemon, station = daemon_and_station
+    daemon.station.window = FlightWindow(1, 0, 5.1, True)
+    journaled = len(daemon.store.presses(flight=1))
+    for seq in range(100, 100 + MAX_PRESSES_PER_FLIGHT + 5):
+        _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.UP), seq, 1.0, 0)
+    assert len(daemon.store.presses(flight=1)) == journaled + MAX_PRESSES_PER_FLIGHT
+    assert daemon.station.counters["denied_too_many"] == 5
+    acks = [m for m in _messages(station) if m.get_type() == "COMMAND_ACK" and m.result == pr.DENIED]
+    assert len(acks) == 5 and all(a.progress == pr.DenyReason.TOO_MANY for a in acks)
+    daemon.station.window = FlightWindow(2, 0, 5.1, True)  # the next flight takes presses again
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.UP), 999, 1.0, 0)
+    assert len(daemon.store.presses(flight=2)) == 1
+
+
+def test_that_commands_from_many_source_ports_share_one_rate_limit(daemon_and_station):
+    from companion.corrections import CMD_BURST_ALL
+    from companion.link import mavlink
+
+    daemon, _ = daemon_and_station
+    now = time.monotonic()
+    for port in range(41000, 41000 + int(CMD_BURST_ALL) + 50):  # each sender well within its own limit
+        press = mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0,
+                                                     int(Key.UP), port, 1.0, 0, 0, 0, 0)
+        daemon.station._on_gcs(_packed(press, src_addr=("127.0.0.1", port)), now)
+    assert daemon.station.counters["gcs_command_rate_limited_all"] == 50
