@@ -42,6 +42,7 @@ PRESS_GRACE_WALL_S = 0.3  # ... and at least this much wall time
 STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (PX4: ~1 s)
 HANDSHAKE_TRIES = 3  # answers TEMPORARILY_REJECTED before a handshake command counts as refused
 SETTLE_TOL_M = 0.5
+START_TOL_M = 1.5  # a flight starts only this close to the scenario's start (its plan's x_0)
 
 
 class SessionEnded(Exception):
@@ -82,6 +83,7 @@ class TeachingLoop:
         self.relearn_requested = False
         self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
         self.guard_since: float | None = None  # watching for a pilot override since (monotonic), None: not
+        self.needs_handshake = False  # after a lost vehicle: its state is not known until a handshake
 
     def run(self) -> int:
         """The session: resume, wait for start, teach, return and land; the exit code."""
@@ -131,8 +133,9 @@ class TeachingLoop:
                     if not self.hold_for_operator():
                         return Ending.PILOT
                     self.handshake()
-                elif not self._at_start_ready():
+                elif self.needs_handshake or not self._at_start_ready():
                     self.handshake()
+                self.needs_handshake = False
                 while not self.stop.is_set():
                     if self.finish_requested or k > self.args.max_flights:  # after a flight cut short
                         return Ending.RETURN
@@ -141,6 +144,7 @@ class TeachingLoop:
                         self.update.relearn()
                     if not self.station.alive() and not self.args.no_gcs_required:
                         self.hold_for_station()
+                    self.ensure_at_start(k)
                     chk = self.fly_flight(k)
                     if self.args.success == "plan":
                         chk = self.session.check(self.session.plan)
@@ -158,6 +162,7 @@ class TeachingLoop:
                     self.fly_return()
             except VehicleLost as err:
                 k = self.on_vehicle_lost(err, k)
+                self.needs_handshake = True
             except (PilotOverride, HandshakeRefused) as err:
                 k = self.on_pilot_override(err, k)
             except SessionEnded as end:
@@ -372,6 +377,19 @@ class TeachingLoop:
                                 self.vehicle.time_s() + 0.05, RETURN_SPEED_M_S, label="return")
         self.streamer.set_reference(ref)
         self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
+
+    def ensure_at_start(self, k: int) -> None:
+        """Flight k's plan begins at the scenario's start: if the way there ended elsewhere (its
+        wait timed out), fly back again, telling the station, rather than jump the setpoint."""
+        start = self.scenario.start_pos_enu_m
+        while True:
+            self.vehicle.time_s()  # VehicleLost when quiet: no position to judge by
+            off_m = math.dist(self.vehicle.snapshot.pos_enu_m, tuple(start))
+            if off_m <= START_TOL_M:
+                return
+            self.announcer.say(SEV_WARNING, f"{off_m:.1f} m from the start: flying back"[:50])
+            self.store.event("not_at_start", f"{off_m:.2f} m from the start before flight {k}")
+            self.fly_return()
 
     def fly_flight(self, k: int) -> GateCheck:
         """Fly the plan of theta_k; the gate check of the positions flown (journaled with them)."""

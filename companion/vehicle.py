@@ -98,42 +98,63 @@ class Vehicle:
         self.snapshot: VehicleSnapshot | None = None
         self.status: VehicleStatus | None = None
         self.rebooted = False
+        self._autopilot = (None, -math.inf)  # (address the autopilot speaks from, when last heard)
 
     def rx_loop(self, stop: threading.Event) -> None:
         """The vehicle-rx thread: telemetry in, forwarded to the station, wakes the streamer."""
         while not stop.is_set():
             for msg in self.link.receive(0.1):
-                if msg.get_srcSystem() != VEHICLE_SYS_ID:
-                    self.counters["vehicle_wrong_system"] += 1
-                    continue
-                self.gcs.forward(msg.get_msgbuf())
-                kind = msg.get_msgId()
-                if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                    vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-                    if not all(math.isfinite(v) and abs(v) < 1e5 for v in vals):
-                        self.counters["vehicle_bad_position"] += 1
-                        continue
-                    snap = VehicleSnapshot(int(msg.time_boot_ms), tuple(ned_to_enu(vals[:3])),
-                                           tuple(ned_to_enu(vals[3:])), time.monotonic())
-                    old = self.snapshot
-                    if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
-                        self.rebooted = True  # a new clock: the main thread re-handshakes
-                        self.flown.clear()
-                    self.snapshot = snap
-                    self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
-                    self.streamer.tick(snap)
-                elif kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT and msg.get_srcComponent() == VEHICLE_COMP_ID:
-                    old = self.status
-                    self.status = VehicleStatus(bool(msg.base_mode & 128), int(msg.custom_mode),
-                                                old.landed_state if old else 0, time.monotonic())
-                elif kind == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE and self.status is not None:
-                    v = self.status
-                    self.status = VehicleStatus(v.armed, v.custom_mode, int(msg.landed_state), v.wall_s)
-                elif kind == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and msg.target_component == pr.COMPANION_COMP_ID:
-                    try:
-                        self.acks.put_nowait(msg)
-                    except queue.Full:
-                        pass
+                self.on_message(msg, time.monotonic())
+
+    def on_message(self, msg, now: float) -> None:
+        """One message from the vehicle link. Everything from system 1 goes on to the station;
+        only the autopilot's (component 1), from the address it speaks from, is taken as the
+        vehicle's state. Another sender posing as 1/1 while the autopilot is heard (a second
+        peer, a replay) is dropped and counted; after VEHICLE_LOST_S of silence the next 1/1
+        sender is the autopilot (a rebooted vehicle or bridge may use a new port), and counts as
+        a reboot (the main thread handshakes again)."""
+        if msg.get_srcSystem() != VEHICLE_SYS_ID:
+            self.counters["vehicle_wrong_system"] += 1
+            return
+        self.gcs.forward(msg.get_msgbuf())
+        if msg.get_srcComponent() != VEHICLE_COMP_ID:
+            return
+        addr = getattr(msg, "src_addr", None)
+        known, heard = self._autopilot
+        if addr != known and now - heard < VEHICLE_LOST_S:
+            self.counters["vehicle_other_address"] += 1
+            return
+        if known is not None and addr != known:  # a new connection (a rebooted vehicle or bridge): its clock
+            self.rebooted = True  # may already have passed the old one, so say so here; the main thread re-handshakes
+            self.flown.clear()
+        self._autopilot = (addr, now)
+        kind = msg.get_msgId()
+        if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if not all(math.isfinite(v) and abs(v) < 1e5 for v in vals):
+                self.counters["vehicle_bad_position"] += 1
+                return
+            snap = VehicleSnapshot(int(msg.time_boot_ms), tuple(ned_to_enu(vals[:3])),
+                                   tuple(ned_to_enu(vals[3:])), time.monotonic())
+            old = self.snapshot
+            if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
+                self.rebooted = True  # a new clock: the main thread re-handshakes
+                self.flown.clear()
+            self.snapshot = snap
+            self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
+            self.streamer.tick(snap)
+        elif kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            old = self.status
+            self.status = VehicleStatus(bool(msg.base_mode & 128), int(msg.custom_mode),
+                                        old.landed_state if old else 0, time.monotonic())
+        elif kind == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE and self.status is not None:
+            v = self.status
+            self.status = VehicleStatus(v.armed, v.custom_mode, int(msg.landed_state), v.wall_s)
+        elif kind == mavlink.MAVLINK_MSG_ID_COMMAND_ACK and msg.target_component == pr.COMPANION_COMP_ID:
+            try:
+                self.acks.put_nowait(msg)
+            except queue.Full:
+                pass
 
     def alive(self) -> bool:
         """Telemetry within the last VEHICLE_LOST_S."""

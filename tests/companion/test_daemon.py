@@ -406,3 +406,55 @@ def test_that_commands_from_many_source_ports_share_one_rate_limit(daemon_and_st
                                                      int(Key.UP), port, 1.0, 0, 0, 0, 0)
         daemon.station._on_gcs(_packed(press, src_addr=("127.0.0.1", port)), now)
     assert daemon.station.counters["gcs_command_rate_limited_all"] == 50
+
+
+def test_that_a_flight_does_not_start_away_from_the_start_it_flies_back_first(daemon_and_station):
+    # found by a fuzzing review: after a way back that ended elsewhere (its wait timed out) the next
+    # flight began there, its first setpoint a jump of 10+ m
+    from companion.offboard import VehicleSnapshot
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    start = tuple(daemon.scenario.start_pos_enu_m)
+    where = [(15.6, 16.0, 18.5), start]
+    returns = []
+
+    def fly_return():  # the way back, as if it arrived this time
+        returns.append(vehicle.snapshot.pos_enu_m)
+        where.pop(0)
+        vehicle.snapshot = VehicleSnapshot(9100, where[0], (0.0, 0.0, 0.0), time.monotonic())
+
+    loop.fly_return = fly_return
+    vehicle.snapshot = VehicleSnapshot(9000, where[0], (0.0, 0.0, 0.0), time.monotonic())
+    loop.ensure_at_start(2)
+    assert returns == [(15.6, 16.0, 18.5)] and vehicle.snapshot.pos_enu_m == start
+    assert [t for _, _, t in daemon.store.events("not_at_start")][0].endswith("before flight 2")
+    assert any(t.endswith("from the start: flying back") for t in _texts(station))
+    loop.ensure_at_start(2)  # at the start: nothing to do
+    assert len(returns) == 1
+
+
+def test_that_a_lost_vehicle_is_handshaken_again_whatever_the_stream_still_says(daemon_and_station):
+    # the streamer's last reference is replaced on its next tick, so after a lost vehicle it could still
+    # look "armed, offboard, streaming": the next flight then started mid-course without a handshake
+    from companion.vehicle import VehicleLost
+
+    daemon, _ = daemon_and_station
+    loop = daemon.loop
+    calls = []
+    loop.station.started = True
+    loop.args.no_gcs_required = True
+    loop._at_start_ready = lambda: True
+    loop.on_vehicle_lost = lambda err, k: k
+    loop.handshake = lambda: calls.append("handshake")
+    flights = iter([VehicleLost("the vehicle rebooted")])
+
+    def fly(k):
+        calls.append(f"flight {k}")
+        raise next(flights, None) or RuntimeError("stop here")
+
+    loop.ensure_at_start = lambda k: None
+    loop.fly_flight = fly
+    with pytest.raises(RuntimeError, match="stop here"):
+        loop._teach(2)
+    assert calls == ["flight 2", "handshake", "flight 2"]

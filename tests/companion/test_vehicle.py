@@ -45,3 +45,50 @@ def test_that_a_rebooted_vehicles_first_heartbeat_is_a_lost_vehicle_not_an_overr
         v.override(-math.inf)
     v.snapshot = VehicleSnapshot(40, (-16.0, 0.0, 0.0), (0.0, 0.0, 0.0), time.monotonic() + 3e-6)
     assert v.override(-math.inf) == "disarmed"  # no reboot: disarmed while the companion flew it
+
+
+class _Forwards:
+    def __init__(self):
+        self.frames = []
+
+    def forward(self, frame):
+        self.frames.append(frame)
+
+    def tick(self, snapshot):  # the streamer's wake-up
+        pass
+
+
+def _from(addr, msg, comp=1):
+    from companion.link import mavlink
+
+    buf = msg.pack(mavlink.MAVLink(None, srcSystem=1, srcComponent=comp))
+    parsed = mavlink.MAVLink(None).parse_buffer(buf)[0]
+    parsed.src_addr = addr
+    return parsed
+
+
+def _position(t_ms, x_m):
+    from companion.link import mavlink
+
+    return mavlink.MAVLink_local_position_ned_message(t_ms, x_m, 0.0, -4.0, 0.0, 0.0, 0.0)
+
+
+def test_that_only_the_autopilots_own_address_is_taken_as_the_vehicle():
+    # a second sender posing as 1/1 (found by a fuzzing review: one bogus sample during the way back
+    # sent the drone to the geofence corner) is forwarded to the station but not believed
+    relay = _Forwards()
+    counters = collections.Counter()
+    v = Vehicle(None, relay, relay, counters)
+    px4, spoof = ("127.0.0.1", 14580), ("127.0.0.1", 50000)
+    v.on_message(_from(px4, _position(1000, 1.0)), now=100.0)
+    v.on_message(_from(spoof, _position(1010, 300.0)), now=100.01)
+    assert v.snapshot.pos_enu_m[1] == 1.0 and counters["vehicle_other_address"] == 1  # ENU y is NED x
+    v.on_message(_from(spoof, _position(1020, 300.0), comp=155), now=100.02)  # another component: not state
+    assert v.snapshot.pos_enu_m[1] == 1.0 and len(relay.frames) == 3
+    v.on_message(_from(px4, _position(1030, 2.0)), now=100.03)
+    assert v.snapshot.pos_enu_m[1] == 2.0
+    # the autopilot silent for longer than a lost link: a new address is the autopilot (a restarted bridge)
+    assert not v.rebooted
+    v.on_message(_from(spoof, _position(5000, 3.0)), now=100.03 + 2.5)
+    assert v.snapshot.pos_enu_m[1] == 3.0
+    assert v.rebooted  # a new connection: handshake again (its clock may already be past the old one)
