@@ -103,13 +103,17 @@ class StationInput:
         if tsys is not None and tsys not in (0, VEHICLE_SYS_ID):
             self.counters["gcs_wrong_target"] += 1
             return
-        if tsys == VEHICLE_SYS_ID and tcomp == pr.COMPANION_COMP_ID:
-            if kind == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+        if tsys in (0, VEHICLE_SYS_ID) and tcomp == pr.COMPANION_COMP_ID:  # system 0: broadcast
+            if kind in (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT):
                 if not self._cmd_rate.allow(getattr(msg, "src_addr", None), now):
                     self.counters["gcs_command_rate_limited"] += 1
                     return
                 if not self._cmd_rate_all.allow(now):
                     self.counters["gcs_command_rate_limited_all"] += 1
+                    return
+                if kind == mavlink.MAVLINK_MSG_ID_COMMAND_INT:  # the protocol is COMMAND_LONG (float params)
+                    self.counters["gcs_unsupported_command"] += 1
+                    self._ack(msg, pr.UNSUPPORTED)
                     return
                 self._on_command(msg)
             else:
@@ -148,6 +152,10 @@ class StationInput:
         try:
             with self.press_lock:
                 old = self.store.press(req.seq)
+                if old is not None and (old.key != int(req.key) or (req.flight is not None and old.flight != req.flight)):
+                    self._deny(msg, pr.Denied(pr.DenyReason.BAD_SEQUENCE, f"seq {req.seq} is another press's",
+                                              req.seq))
+                    return
                 if old is not None:  # a resend: acknowledged again, counted once
                     self.stats["press_resends"] += 1
                     self._ack(msg, pr.ACCEPTED, seq=req.seq)

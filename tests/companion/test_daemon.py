@@ -458,3 +458,34 @@ def test_that_a_lost_vehicle_is_handshaken_again_whatever_the_stream_still_says(
     with pytest.raises(RuntimeError, match="stop here"):
         loop._teach(2)
     assert calls == ["flight 2", "handshake", "flight 2"]
+
+
+def _acks(station):
+    return [m for m in _messages(station) if m.get_type() == "COMMAND_ACK"]
+
+
+def test_that_a_sequence_number_reused_for_another_key_is_denied_not_acknowledged(daemon_and_station):
+    # the fixture journaled press 7 (W, flight 1); a "resend" of 7 with another key used to be ACCEPTED
+    # while its content was silently dropped
+    daemon, station = daemon_and_station
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.UP), 7, 2.0, 0)
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, 2.0, 0)  # a true resend: acknowledged again
+    acks = _acks(station)
+    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, 0)]
+    assert [p.key for p in daemon.store.presses(flight=1)] == [int(Key.W)]
+
+
+def test_that_command_int_and_broadcast_commands_for_the_companion_are_answered(daemon_and_station):
+    from companion.link import mavlink
+
+    daemon, station = daemon_and_station
+    as_int = mavlink.MAVLink_command_int_message(1, pr.COMPANION_COMP_ID, 0, pr.MAV_CMD_USER_1, 0, 0,
+                                                 int(Key.UP), 8, 1.0, 0, 0, 0, 0)
+    daemon.station._on_gcs(_packed(as_int), time.monotonic())
+    broadcast = mavlink.MAVLink_command_long_message(0, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_2, 0,
+                                                     int(pr.Action.UNDO), 0, 0, 0, 0, 0, 0)
+    daemon.station._on_gcs(_packed(broadcast), time.monotonic())
+    acks = _acks(station)
+    assert [(a.command, a.result) for a in acks] == [(pr.MAV_CMD_USER_1, pr.UNSUPPORTED),
+                                                     (pr.MAV_CMD_USER_2, pr.DENIED)]  # nothing to undo
+    assert acks[1].progress == pr.DenyReason.NOTHING_TO_UNDO
