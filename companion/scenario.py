@@ -17,7 +17,7 @@ import numpy as np
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 # plausible ranges (a value beyond them is a typo, and breaks the planner's numerics)
 MAX_ABS = 1e4  # any coordinate or size, m
-MAX_DT_S = 1.0  # the Euler step of eq. 5 (the paper's is 0.1 s)
+MIN_DT_S, MAX_DT_S = 1e-3, 1.0  # the Euler step of eq. 5 (the paper's is 0.1 s)
 MAX_WEIGHT = 1e4  # a terminal weight of eq. 11 (>= 0: h must be convex)
 
 
@@ -142,7 +142,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         if positive and v <= 0:
             raise ScenarioError(f"{source}: field '{where}{key}' must be positive, got {v!r}")
         if not low <= v <= high:
-            span = f"(0, {high:g}]" if positive else f"[{low:g}, {high:g}]"
+            span = f"(0, {high:g}]" if positive and low <= 0 else f"[{low:g}, {high:g}]"
             raise ScenarioError(f"{source}: field '{where}{key}' must be in {span}, got {v!r}")
         return float(v)
 
@@ -210,7 +210,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     return Scenario(
         name=str(data.get("name", Path(source).stem)),
         horizon_steps=horizon,
-        dt_s=number(data, "dt_s", "", positive=True, high=MAX_DT_S),
+        dt_s=number(data, "dt_s", "", positive=True, low=MIN_DT_S, high=MAX_DT_S),
         landing_tolerance_m=number(data, "landing_tolerance_m", "", positive=True),
         region_lo_m=region_lo, region_hi_m=region_hi,
         start_pos_enu_m=start_pos, start_quat_wxyz=unit_quat(start, "quat_wxyz", "start."),

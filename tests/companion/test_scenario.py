@@ -49,6 +49,7 @@ def test_that_the_paper_scenario_loads_with_its_numbers():
     (lambda t: t.replace("thickness_m = 1.0", "thickness_m = 4.0", 1), "gates[0].thickness_m"),
     # finite but absurd: these reached OSQP and ended in a traceback (a fuzzing review)
     (lambda t: t.replace("dt_s = 0.1", "dt_s = 1e300"), "dt_s"),
+    (lambda t: t.replace("dt_s = 0.1", "dt_s = 1e-300"), "dt_s"),
     (lambda t: t.replace("pos = 10.0", "pos = 1e308"), "terminal_weights.pos"),
     (lambda t: t.replace("att = 10.0", "att = -1.0"), "terminal_weights.att"),  # h must stay convex
     (lambda t: t.replace("x_m = [-16.0, 16.0]", "x_m = [-16.0, 1e9]"), "region.x_m"),
