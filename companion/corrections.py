@@ -73,7 +73,7 @@ class StationInput:
         self._gcs_rate = SourceRates(GCS_RATE_HZ, GCS_BURST)  # per sender address
         self._cmd_rate = SourceRates(CMD_RATE_HZ, CMD_BURST)
         self._cmd_rate_all = TokenBucket(CMD_RATE_ALL_HZ, CMD_BURST_ALL)
-        self._flight_presses = (0, 0)  # (flight k, presses journaled for it by this process)
+        self._flight_presses = (0, 0)  # (flight k, new presses this process has taken for it, denied ones too)
 
     def rx_loop(self, stop: threading.Event) -> None:
         """The station-rx thread: every message from the station, until `stop`."""
@@ -152,11 +152,12 @@ class StationInput:
         try:
             with self.press_lock:
                 old = self.store.press(req.seq)
-                if old is not None and (old.key != int(req.key) or (req.flight is not None and old.flight != req.flight)):
-                    self._deny(msg, pr.Denied(pr.DenyReason.BAD_SEQUENCE, f"seq {req.seq} is another press's",
-                                              req.seq))
-                    return
-                if old is not None:  # a resend: acknowledged again, counted once
+                if old is not None:
+                    if old.key != int(req.key) or (req.flight is not None and old.flight != req.flight):
+                        self._deny(msg, pr.Denied(pr.DenyReason.BAD_SEQUENCE, f"seq {req.seq} is another press's",
+                                                  req.seq))
+                        return
+                    # a resend: acknowledged again, counted once
                     self.stats["press_resends"] += 1
                     self._ack(msg, pr.ACCEPTED, seq=req.seq)
                     return
@@ -169,11 +170,11 @@ class StationInput:
                                               f"flying {w.k}", req.seq))
                     return
                 k, n = self._flight_presses
-                n = n if k == w.k else 0
-                if n >= MAX_PRESSES_PER_FLIGHT:
+                n = n + 1 if k == w.k else 1
+                self._flight_presses = (w.k, n)
+                if n > MAX_PRESSES_PER_FLIGHT:  # said once per flight
                     self._deny(msg, pr.Denied(pr.DenyReason.TOO_MANY, f"more than {MAX_PRESSES_PER_FLIGHT} "
-                                              "presses this flight", req.seq), say=n == MAX_PRESSES_PER_FLIGHT)
-                    self._flight_presses = (w.k, MAX_PRESSES_PER_FLIGHT + 1)  # said once per flight
+                                              "presses this flight", req.seq), say=n == MAX_PRESSES_PER_FLIGHT + 1)
                     return
                 snap = self.vehicle.snapshot
                 rx_ms = snap.t_boot_ms if snap is not None else None
@@ -183,7 +184,6 @@ class StationInput:
                 step = self.session.step_of(t_s)
                 self.store.add_press(req.seq, w.k, int(req.key), t_s, step, rx_ms, msg.get_srcSystem(),
                                      msg.get_srcComponent())
-                self._flight_presses = (w.k, n + 1)
         except StoreError as err:
             log.error("%s", err)
             self._deny(msg, pr.Denied(pr.DenyReason.STORE_FAILED, "journal write failed", req.seq))
