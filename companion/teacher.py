@@ -6,7 +6,7 @@ the drone, extrapolated along its current velocity, is heading to miss the openi
 next gate (judged shortly before the drone reaches it), it decides on one of the six keys,
 and presses it after a human reaction time. Where the last flight landed off the target,
 it corrects that in the next flight (a person who has just watched the drone fall short
-knows it will again). Each gate and the landing are judged once per flight, so there are
+knows it will again), one key for each axis it missed on (short and low: W, then up). Each gate and the landing are judged once per flight, so there are
 a few presses per flight at most. How a meant press comes out (slips, re-presses,
 double presses) is `companion.slips.OperatorModel`, seeded.
 
@@ -40,7 +40,9 @@ class TeachingPolicy:
     gate_lookahead_s: float = 0.7  # judges a gate when the drone is this long (at its speed) before it
     gate_margin_m: float = 0.3  # wants the crossing this far inside the opening's edges
     landing_margin_m: float = 0.9  # a landing further than this (per axis) off the target is a miss
-    landing_press_s: float = 2.8  # a landing missed last flight is corrected at this time of the next
+    landing_press_s: float = 2.8  # a landing missed last flight is corrected from this time of the next
+    landing_press_gap_s: float = 0.5  # one key per axis it missed on, largest miss first, this far apart
+    landing_keys_max: int = 3  # axes corrected per landing (1: only the largest miss, as before 2026-12-18)
     accel_time_constant_s: float = 0.2  # how quickly the operator's sense of acceleration follows the drone
     max_presses_per_flight: int = 3
 
@@ -55,7 +57,7 @@ class SimulatedOperator:
         self.policy = policy or TeachingPolicy()
         self.rng = np.random.default_rng(seed)
         self._gates = sorted(scenario.gates, key=lambda g: g.x_slab_m[0])
-        self._landing_memory: Key | None = None  # the landing key the last flight called for
+        self._landing_memory: list[Key] = []  # the landing keys the last flight called for
         self.start_flight()
 
     def start_flight(self) -> None:
@@ -92,7 +94,7 @@ class SimulatedOperator:
         The operator also notes where it landed: a miss is corrected early in the next
         flight (a person who has just watched the same flight fall short knows it will)."""
         due, self._pending = self._pending, []
-        self._landing_memory = None if self._last_pos is None else self._landing_key(self._last_pos)
+        self._landing_memory = [] if self._last_pos is None else self._landing_keys(self._last_pos)
         return due
 
     # ------------------------------------------------------------------ judgement
@@ -110,10 +112,11 @@ class SimulatedOperator:
         return pos + vel * tau_s + 0.5 * self._accel * tau_s ** 2
 
     def _judge(self, t_s: float, pos: np.ndarray, vel: np.ndarray) -> tuple[Key, str] | None:
-        if (self._landing_memory is not None and "landing" not in self._judged
-                and t_s >= self.policy.landing_press_s):
-            self._judged.add("landing")
-            return self._landing_memory, "landed off target last flight"
+        for i, key in enumerate(self._landing_memory):
+            due_s = self.policy.landing_press_s + i * self.policy.landing_press_gap_s
+            if f"landing {i}" not in self._judged and t_s >= due_s:
+                self._judged.add(f"landing {i}")
+                return key, "landed off target last flight"
         for gate in self._gates:
             if gate.name in self._judged:
                 continue
@@ -142,14 +145,21 @@ class SimulatedOperator:
             return Key.A
         return None
 
-    def _landing_key(self, landed: np.ndarray) -> Key | None:
+    def _landing_keys(self, landed: np.ndarray) -> list[Key]:
+        """The keys towards the target on each axis the landing missed by more than the margin,
+        largest miss first; just the largest when it missed by more than the tolerance but by
+        no more than the margin on any axis; none on target."""
         err = self.scenario.target_pos_enu_m - landed
         m = self.policy.landing_margin_m
-        axis = int(np.argmax(np.abs(err)))
-        if abs(err[axis]) <= m and np.linalg.norm(err) <= self.scenario.landing_tolerance_m:
-            return None  # on target (off by more than the tolerance is a miss even if no axis is off by m)
-        return {(0, True): Key.W, (0, False): Key.S, (1, True): Key.A, (1, False): Key.D,
-                (2, True): Key.UP, (2, False): Key.DOWN}[(axis, bool(err[axis] > 0))]
+        order = [int(a) for a in np.argsort(-np.abs(err))]
+        axes = [a for a in order if abs(err[a]) > m]
+        if not axes:
+            if np.linalg.norm(err) <= self.scenario.landing_tolerance_m:
+                return []  # on target (off by more than the tolerance is a miss even if no axis is off by m)
+            axes = order[:1]
+        axes = axes[:self.policy.landing_keys_max]
+        return [{(0, True): Key.W, (0, False): Key.S, (1, True): Key.A, (1, False): Key.D,
+                 (2, True): Key.UP, (2, False): Key.DOWN}[(a, bool(err[a] > 0))] for a in axes]
 
 
 # theta* of the eq. 6 operator by default: the same cost in each family's features (rz^2 weight 0.03,

@@ -79,6 +79,24 @@ def test_that_a_landing_off_target_is_corrected_at_the_landing_press_time_of_the
     assert presses[0].t_s >= teacher.policy.landing_press_s + teacher.model.reaction_min_s
 
 
+def test_that_a_landing_off_on_two_axes_gets_both_keys_largest_miss_first():
+    teacher = _teacher()
+    landed = SCENARIO.target_pos_enu_m + np.array([-1.2, 0.3, -2.0])  # short and low, y within the margin
+    inside = _straight(**THROUGH, end_enu_m=landed)
+    _fly(teacher, inside)
+    presses = _fly(teacher, inside)
+    assert [(key, reason) for key, _, reason in teacher.intended_log] == [
+        (Key.UP, "landed off target last flight"), (Key.W, "landed off target last flight")]
+    policy, reaction_min_s = teacher.policy, teacher.model.reaction_min_s
+    t_s = {p.key: p.t_s for p in presses}  # each due in turn, pressed a reaction time later
+    assert t_s[Key.UP] >= policy.landing_press_s + reaction_min_s
+    assert t_s[Key.W] >= policy.landing_press_s + policy.landing_press_gap_s + reaction_min_s
+    assert sorted(p.key.name for p in presses) == ["UP", "W"]
+    one_key = _teacher(landing_keys_max=1)
+    _fly(one_key, inside)
+    assert [p.key for p in _fly(one_key, inside)] == [Key.UP]
+
+
 def test_that_no_more_than_max_presses_are_meant_in_a_flight():
     teacher = _teacher(max_presses_per_flight=1)
     landed = SCENARIO.target_pos_enu_m + np.array([0.0, 0.0, -4.0])
