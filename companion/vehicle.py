@@ -22,9 +22,17 @@ VEHICLE_SYS_ID = 1
 VEHICLE_COMP_ID = 1
 VEHICLE_LOST_S = 2.0  # wall: no telemetry for this long -> vehicle link lost
 REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it rebooted
+POSITION_JUMP_SPEED_M_S = 30.0  # a position sample further from the last than this speed allows
+POSITION_JUMP_SLACK_M = 2.0  # (plus this) is a glitch, not a flight: not the vehicle's position ...
+POSITION_RESET_SAMPLES = 3  # ... until this many samples in a row agree with it (an estimator reset)
 OFFBOARD_CUSTOM_MODE = 6 << 16  # PX4 custom_mode = main_mode << 16 | sub_mode << 24 (PX4-NOTES.md)
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+
+
+def _reachable(old: VehicleSnapshot, snap: VehicleSnapshot) -> bool:
+    dt_s = abs(snap.t_boot_ms - old.t_boot_ms) * 1e-3
+    return math.dist(old.pos_enu_m, snap.pos_enu_m) <= POSITION_JUMP_SLACK_M + POSITION_JUMP_SPEED_M_S * dt_s
 
 
 class VehicleLost(RuntimeError):
@@ -99,6 +107,7 @@ class Vehicle:
         self.status: VehicleStatus | None = None
         self.rebooted = False
         self._autopilot = (None, -math.inf)  # (address the autopilot speaks from, when last heard)
+        self._jump: tuple[VehicleSnapshot, int] | None = None  # a sample off the track, and how many agree
 
     def rx_loop(self, stop: threading.Event) -> None:
         """The vehicle-rx thread: telemetry in, forwarded to the station, wakes the streamer."""
@@ -127,6 +136,7 @@ class Vehicle:
         if known is not None and addr != known:  # a new connection (a rebooted vehicle or bridge): its clock
             self.rebooted = True  # may already have passed the old one, so say so here; the main thread re-handshakes
             self.flown.clear()
+            self._jump = None
         self._autopilot = (addr, now)
         kind = msg.get_msgId()
         if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -140,6 +150,10 @@ class Vehicle:
             if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
                 self.rebooted = True  # a new clock: the main thread re-handshakes
                 self.flown.clear()
+            elif old is not None and not self.rebooted and not self._plausible(old, snap):
+                self.streamer.tick(VehicleSnapshot(snap.t_boot_ms, old.pos_enu_m, old.vel_enu_m_s, snap.wall_s))
+                return  # the setpoints keep their clock; the position stays the last believed one
+            self._jump = None
             self.snapshot = snap
             self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
             self.streamer.tick(snap)
@@ -155,6 +169,23 @@ class Vehicle:
                 self.acks.put_nowait(msg)
             except queue.Full:
                 pass
+
+    def _plausible(self, old: VehicleSnapshot, snap: VehicleSnapshot) -> bool:
+        """Whether `snap` may follow `old`: within the distance POSITION_JUMP_SPEED_M_S allows over the
+        samples' time apart. A jump beyond it is counted and held back, and the last position stays
+        (a glitch must not become the start of the way back, a setpoint jump); once
+        POSITION_RESET_SAMPLES samples in a row agree with each other, the estimator was reset and
+        the new track is the vehicle's position."""
+        if _reachable(old, snap):
+            return True
+        base, n = self._jump if self._jump is not None else (None, 0)
+        n = n + 1 if base is not None and _reachable(base, snap) else 1
+        if n >= POSITION_RESET_SAMPLES:
+            self.counters["vehicle_position_reset"] += 1
+            return True
+        self.counters["vehicle_position_jump"] += 1
+        self._jump = (snap, n)
+        return False
 
     def alive(self) -> bool:
         """Telemetry within the last VEHICLE_LOST_S."""

@@ -92,3 +92,30 @@ def test_that_only_the_autopilots_own_address_is_taken_as_the_vehicle():
     v.on_message(_from(spoof, _position(5000, 3.0)), now=100.03 + 2.5)
     assert v.snapshot.pos_enu_m[1] == 3.0
     assert v.rebooted  # a new connection: handshake again (its clock may already be past the old one)
+
+
+def test_that_a_position_glitch_is_held_back_and_an_estimator_reset_is_taken_after_three_samples():
+    # a sample 50 m off 20 ms later (a GPS glitch) must not become the vehicle's position (the start
+    # of the way back); three samples in a row that agree with each other are a new track (EKF reset)
+    relay = _Forwards()
+    counters = collections.Counter()
+    v = Vehicle(None, relay, relay, counters)
+    px4 = ("127.0.0.1", 14580)
+    v.on_message(_from(px4, _position(1000, 1.0)), now=100.0)
+    v.on_message(_from(px4, _position(1020, 1.4)), now=100.02)  # 20 m/s: a fast flight, not a glitch
+    assert _north_m(v) == 1.4
+    v.on_message(_from(px4, _position(1040, 51.4)), now=100.04)  # one glitch
+    assert _north_m(v) == 1.4 and counters["vehicle_position_jump"] == 1
+    v.on_message(_from(px4, _position(1060, 1.6)), now=100.06)  # back on the track
+    assert _north_m(v) == 1.6 and v.snapshot.t_boot_ms == 1060
+    for t_ms, x_m in ((1080, 80.0), (1100, 80.2)):  # a reset: held back until the third agrees
+        v.on_message(_from(px4, _position(t_ms, x_m)), now=100.0 + t_ms * 1e-6)
+        assert _north_m(v) == 1.6
+    v.on_message(_from(px4, _position(1120, 80.4)), now=100.12)
+    assert _north_m(v) == 80.4 and counters["vehicle_position_reset"] == 1
+    assert counters["vehicle_position_jump"] == 3
+    assert [round(p[1], 1) for _, p in v.flown] == [1.0, 1.4, 1.6, 80.4]  # glitches are not flown
+
+
+def _north_m(v) -> float:
+    return round(float(v.snapshot.pos_enu_m[1]), 3)  # float32 on the wire
