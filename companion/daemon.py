@@ -1,8 +1,8 @@
 """`lfc companion`: the companion-computer daemon (paper Fig. 1 over MAVLink).
 
     lfc companion [--vehicle URL] [--gcs URL] [--state PATH] [--scenario NAME] [--filter on|off]
-                  [--signing-key FILE] [--autostart] [--max-flights K] [--success flown|plan]
-                  [--exit-on-done]
+                  [--signing-key FILE] [--vehicle-signing-key FILE] [--autostart] [--max-flights K]
+                  [--success flown|plan] [--exit-on-done]
 
 Fly the plan of theta_k; while it flies, each key press from the ground station
 (README.md, "Correction protocol") is journaled, acknowledged and placed on the plan's time step at
@@ -52,13 +52,15 @@ log = logging.getLogger("lfc.companion")
 class Daemon:
     """The companion: links, streamer, journal and the teaching loop (wired here, thin like MAVSDK's System)."""
 
-    def __init__(self, args, scenario, session, correction_filter, store: Store, signing_key: bytes | None) -> None:
+    def __init__(self, args, scenario, session, correction_filter, store: Store, signing_key: bytes | None,
+                 vehicle_signing_key: bytes | None = None) -> None:
         self.args = args
         self.scenario = scenario
         self.session = session
         self.filter = correction_filter
         self.store = store
-        self.vehicle = Endpoint(args.vehicle, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="vehicle")
+        self.vehicle = Endpoint(args.vehicle, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="vehicle",
+                                signing_key=vehicle_signing_key)
         self.gcs = Endpoint(args.gcs, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="gcs", signing_key=signing_key)
         self.streamer = Streamer(self.vehicle, VEHICLE_SYS_ID, VEHICLE_COMP_ID,
                                  fence=(session.planner.region_lo_m, session.planner.region_hi_m))
@@ -156,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filter", choices=("on", "off"), default="on", help="correction filter (models/filter.onnx)")
     p.add_argument("--filter-model", default=None, metavar="PATH")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing on the station link")
+    p.add_argument("--vehicle-signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the vehicle link (PX4 with a signing key on its SD card)")
     p.add_argument("--autostart", action="store_true", help="start the session without waiting for USER_2 start")
     p.add_argument("--max-flights", type=int, default=20)
     p.add_argument("--success", choices=("flown", "plan"), default="flown",
@@ -184,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
                              else PassThroughFilter())
         scenario = load_scenario(args.scenario)
         key = load_signing_key(args.signing_key) if args.signing_key else None
+        vehicle_key = load_signing_key(args.vehicle_signing_key) if args.vehicle_signing_key else None
         store = Store(args.state)
         store.check_readable()
     except FilterError as err:
@@ -208,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lfc companion: error: cannot plan for scenario {scenario.name}: {err}", file=sys.stderr)
         return 2
     try:
-        daemon = Daemon(args, scenario, session, correction_filter, store, key)
+        daemon = Daemon(args, scenario, session, correction_filter, store, key, vehicle_key)
     except LinkError as err:
         print(f"lfc companion: error: {err}", file=sys.stderr)
         return 2

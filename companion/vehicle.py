@@ -8,6 +8,7 @@ wakes the setpoint streamer; the main thread reads the snapshots and sends comma
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import queue
 import threading
@@ -17,6 +18,8 @@ from dataclasses import dataclass
 from companion import protocol as pr
 from companion.link import Endpoint, mavlink
 from companion.offboard import Streamer, VehicleSnapshot, ned_to_enu
+
+log = logging.getLogger("lfc.companion")
 
 VEHICLE_SYS_ID = 1
 VEHICLE_COMP_ID = 1
@@ -98,6 +101,8 @@ class Vehicle:
 
     def __init__(self, link: Endpoint, gcs: Endpoint, streamer: Streamer, counters: collections.Counter) -> None:
         self.link = link
+        self.signed = bool(getattr(link, "signing", False))  # only signed 1/1 messages are the vehicle's state
+        self.warned_signing = False  # said once: the vehicle signs, the companion has no key
         self.gcs = gcs  # everything from the vehicle is forwarded to the station
         self.streamer = streamer
         self.counters = counters  # what was dropped, by reason (shared with the daemon)
@@ -121,13 +126,20 @@ class Vehicle:
         vehicle's state. Another sender posing as 1/1 while the autopilot is heard (a second
         peer, a replay) is dropped and counted; after VEHICLE_LOST_S of silence the next 1/1
         sender is the autopilot (a rebooted vehicle or bridge may use a new port), and counts as
-        a reboot (the main thread handshakes again)."""
+        a reboot (the main thread handshakes again). With vehicle-link signing, only signed 1/1
+        messages are the vehicle's (so after a silence no unsigned sender can become it)."""
         if msg.get_srcSystem() != VEHICLE_SYS_ID:
             self.counters["vehicle_wrong_system"] += 1
             return
         self.gcs.forward(msg.get_msgbuf())
         if msg.get_srcComponent() != VEHICLE_COMP_ID:
             return
+        if self.signed and not getattr(msg, "_signed", False):
+            self.counters["vehicle_unsigned"] += 1  # a HEARTBEAT or RADIO_STATUS may come unsigned: not state
+            return
+        if not (self.signed or self.warned_signing) and msg._header.incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED:
+            self.warned_signing = True  # it will take none of our commands or setpoints
+            log.warning("the autopilot signs its MAVLink: start the companion with --vehicle-signing-key")
         addr = getattr(msg, "src_addr", None)
         known, heard = self._autopilot
         if addr != known and now - heard < VEHICLE_LOST_S:

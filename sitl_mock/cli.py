@@ -1,11 +1,13 @@
 """`lfc sitl`: run the simulated PX4 vehicle over MAVLink (or benchmark it with --bench).
 
     lfc sitl [--mavlink URL] [--speed N] [--seed N] [--wind M] [--noise] [--home-enu X Y Z]
-             [--yaw-enu RAD] [--param NAME=VALUE ...] [--duration S] [--bench [--json]]
+             [--yaw-enu RAD] [--param NAME=VALUE ...] [--signing-key FILE] [--duration S]
+             [--bench [--json]]
 
 URL: udpout:HOST:PORT (default PX4's udpout:127.0.0.1:14540) or udpin:HOST:PORT.
 --speed N runs N simulated seconds per wall second; every timestamp sent is simulation
-time. Exit codes: 0 done (also on SIGTERM / SIGINT), 1 bench below its goal, 2 bad usage.
+time. --signing-key FILE: MAVLink 2 signing, as PX4 with a key on its SD card (outgoing signed,
+incoming must be signed but HEARTBEAT and RADIO_STATUS; key file as `lfc companion`'s). Exit codes: 0 done (also on SIGTERM / SIGINT), 1 bench below its goal, 2 bad usage.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import signal
 import sys
 import threading
 
-from .link import LinkError
+from .link import LinkError, read_key_file
 from .physics import NoiseParams, WindParams
 
 
@@ -64,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yaw-enu", type=float, default=0.0, metavar="RAD", help="start heading, ENU")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="set a PX4 parameter at start (e.g. COM_OF_LOSS_T=0.5)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="stop after S simulated seconds")
     p.add_argument("--bench", action="store_true", help="measure simulation speed instead of serving")
@@ -86,12 +90,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if result["sim_speed_x"] >= GOAL_SPEED_X else 1
     from .vehicle import Vehicle, VehicleConfig
     try:
+        key = None if args.signing_key is None else read_key_file(args.signing_key)
         config = VehicleConfig(
             url=args.mavlink, speed=args.speed, seed=args.seed, home_enu_m=tuple(args.home_enu),
             yaw_enu_rad=args.yaw_enu, wind=WindParams(gust_std_m_s=args.wind),
             noise=NoiseParams(pos_std_m=0.02, vel_std_m_s=0.02, att_std_rad=0.002, gyro_std_rad_s=0.005)
             if args.noise else NoiseParams(),
-            params=dict(args.param))
+            params=dict(args.param), signing_key=key)
         vehicle = Vehicle(config)
     except (ValueError, LinkError) as err:
         print(f"lfc sitl: error: {err}", file=sys.stderr)

@@ -13,6 +13,7 @@ cut by the datagram's end is counted as truncated, never glued to the next datag
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import struct
@@ -113,13 +114,51 @@ class UdpLink:
         self.sock.close()
 
 
-class Parser:
-    """Datagram -> MAVLink messages, counting what it rejects (into a shared counters dict)."""
+SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us ticks since 2015-01-01
+UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
-    def __init__(self, counters: dict[str, int]) -> None:
+
+def read_key_file(path: str) -> bytes:
+    """The vehicle's signing key file, in the formats `lfc companion --vehicle-signing-key` reads
+    (exactly 32 bytes as they are; 64 hex digits; else a passphrase, its SHA-256)."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as err:
+        raise LinkError(f"signing key {path}: cannot read it ({err.strerror or err})") from None
+    if len(raw) == 32:
+        return raw
+    stripped = raw.strip()
+    if not stripped:
+        raise LinkError(f"signing key {path}: the file is empty")
+    if len(stripped) == 64 and all(c in b"0123456789abcdefABCDEF" for c in stripped):
+        return bytes.fromhex(stripped.decode())
+    return hashlib.sha256(stripped).digest()
+
+
+def setup_signing(mav, secret_key: bytes, *, sign_outgoing: bool) -> None:
+    """MAVLink 2 signing on one pymavlink encoder/decoder: the key, link 0, a timestamp from the clock."""
+    if len(secret_key) != 32:
+        raise LinkError("a MAVLink signing key has 32 bytes")
+    mav.signing.secret_key = bytes(secret_key)
+    mav.signing.sign_outgoing = sign_outgoing
+    mav.signing.link_id = 0
+    mav.signing.timestamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+
+
+class Parser:
+    """Datagram -> MAVLink messages, counting what it rejects (into a shared counters dict).
+
+    With a signing key (PX4 with a key on its SD card), a message must carry a good signature
+    except those in UNSIGNED_OK (HEARTBEAT, RADIO_STATUS); others are counted rx_bad_signature."""
+
+    def __init__(self, counters: dict[str, int], signing_key: bytes | None = None) -> None:
         self._mav = mavlink.MAVLink(None)
         self._mav.robust_parsing = True
         self.counters = counters
+        if signing_key is not None:
+            setup_signing(self._mav, signing_key, sign_outgoing=False)
+            self._mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_OK
 
     def parse(self, data: bytes) -> list:
         """All good messages of one datagram; bad bytes, CRCs, unknown ids and cut frames are counted."""
@@ -140,7 +179,7 @@ class Parser:
             if msg_id == mavlink.MAVLINK_MSG_ID_BAD_DATA:
                 reason = str(getattr(msg, "reason", ""))
                 c["rx_bad_crc" if "CRC" in reason else "rx_bad_prefix" if "prefix" in reason
-                  else "rx_bad_frame"] += 1
+                  else "rx_bad_signature" if "signature" in reason else "rx_bad_frame"] += 1
             elif msg_id == mavlink.MAVLINK_MSG_ID_UNKNOWN:
                 c["rx_unknown_msg"] += 1
             else:

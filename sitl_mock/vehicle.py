@@ -33,7 +33,7 @@ from . import telemetry as tm
 from .commander import (ACCEPTED, DENIED, NOTICE, UNSUPPORTED, WARNING, Commander, Mode)
 from .controller import NAN, Controller, ControllerGains, Setpoint
 from .frames import enu_to_ned, wrap_pi
-from .link import Parser, UdpLink, mavlink
+from .link import Parser, UdpLink, mavlink, setup_signing
 from .params import ParamStore
 from .physics import NoiseParams, Plant, PlantParams, WindParams, hover_state
 
@@ -47,10 +47,10 @@ YAW_LIMIT_RAD = 4.0 * math.pi
 YAW_RATE_LIMIT_RAD_S = 10.0
 MAX_LAG_SIM_S = 0.2  # behind the wall clock by more than this simulated time: pause, count a clock slip
 REJECT_KEYS = ("rx_bad_crc", "rx_bad_prefix", "rx_bad_frame", "rx_truncated", "rx_undecodable",
-               "rx_unknown_msg", "rx_invalid_field", "rx_wrong_target", "rx_unsupported")
+               "rx_unknown_msg", "rx_invalid_field", "rx_wrong_target", "rx_unsupported", "rx_bad_signature")
 _SHORT = {"rx_bad_crc": "crc", "rx_bad_prefix": "pfx", "rx_bad_frame": "frm", "rx_truncated": "cut",
           "rx_undecodable": "dec", "rx_unknown_msg": "unk", "rx_invalid_field": "val",
-          "rx_wrong_target": "tgt", "rx_unsupported": "uns"}
+          "rx_wrong_target": "tgt", "rx_unsupported": "uns", "rx_bad_signature": "sig"}
 FORCE_FORCE_DISARM = 21196  # COMPONENT_ARM_DISARM param2 that forces a disarm in the air
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = (1, 2, 4), (8, 16, 32), (64, 128, 256)
 IGNORE_FORCE, IGNORE_YAW, IGNORE_YAW_RATE = 512, 1024, 2048
@@ -72,6 +72,7 @@ class VehicleConfig:
     origin: tm.GeoOrigin = field(default_factory=tm.GeoOrigin)
     params: dict = field(default_factory=dict)
     counter_report_s: float = 5.0
+    signing_key: bytes | None = None  # MAVLink 2 signing (PX4 with a key on its SD card): sign, require signed
 
     def __post_init__(self) -> None:
         if not (self.speed > 0.0):
@@ -80,6 +81,8 @@ class VehicleConfig:
             raise ValueError(f"home_enu_m must be 3 finite values within {POS_LIMIT_M} m")
         if not math.isfinite(self.yaw_enu_rad):
             raise ValueError("yaw_enu_rad must be finite")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("signing_key must have 32 bytes")
 
 
 class Vehicle:
@@ -96,8 +99,10 @@ class Vehicle:
         self.commander = Commander(self.params, home)
         self.link = link or UdpLink(c.url)
         self.counters: collections.Counter = collections.Counter({k: 0 for k in REJECT_KEYS})
-        self._parser = Parser(self.counters)
+        self._parser = Parser(self.counters, c.signing_key)
         self._mav = mavlink.MAVLink(None, srcSystem=self.sys_id, srcComponent=COMP_ID)
+        if c.signing_key is not None:
+            setup_signing(self._mav, c.signing_key, sign_outgoing=True)
         self._dt = c.plant.dt_s
         self.steps = 0
         self.t_s = 0.0

@@ -119,3 +119,39 @@ def test_that_a_position_glitch_is_held_back_and_an_estimator_reset_is_taken_aft
 
 def _north_m(v) -> float:
     return round(float(v.snapshot.pos_enu_m[1]), 3)  # float32 on the wire
+
+
+class _SignedLink(_Forwards):
+    signing = True
+
+
+def test_that_with_vehicle_signing_only_signed_autopilot_messages_are_the_vehicles_state():
+    # unsigned HEARTBEAT and RADIO_STATUS pass the link's signature check (as PX4 and ArduPilot allow):
+    # they reach the station but, on a signed link, can neither move the vehicle nor claim its address
+    relay, link = _Forwards(), _SignedLink()
+    counters = collections.Counter()
+    v = Vehicle(link, relay, relay, counters)
+    px4, spoof = ("127.0.0.1", 14580), ("127.0.0.1", 50000)
+    signed = _from(px4, _position(1000, 1.0))
+    signed._signed = True
+    v.on_message(signed, now=100.0)
+    assert _north_m(v) == 1.0
+    v.on_message(_from(spoof, _position(5000, 9.0)), now=103.0)  # after a silence, unsigned
+    assert _north_m(v) == 1.0 and counters["vehicle_unsigned"] == 1 and not v.rebooted
+    assert len(relay.frames) == 2  # both forwarded to the station
+
+
+def test_that_a_signing_autopilot_without_our_key_is_reported_once(caplog):
+    from companion.link import mavlink
+
+    relay = _Forwards()
+    v = Vehicle(None, relay, relay, collections.Counter())
+    px4_mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    px4_mav.signing.secret_key, px4_mav.signing.sign_outgoing = bytes(32), True
+    for t_ms in (1000, 1020):
+        msg = mavlink.MAVLink(None).parse_buffer(bytes(_position(t_ms, 1.0).pack(px4_mav)))[0]
+        msg.src_addr = ("127.0.0.1", 14580)
+        with caplog.at_level("WARNING", logger="lfc.companion"):
+            v.on_message(msg, now=100.0 + t_ms * 1e-3)
+    assert [r.message for r in caplog.records].count(
+        "the autopilot signs its MAVLink: start the companion with --vehicle-signing-key") == 1

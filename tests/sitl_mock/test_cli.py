@@ -102,3 +102,13 @@ def test_that_lfc_dispatches_to_sitl():
     with pytest.raises(SystemExit) as exc:
         main(["sitl", "--speed", "-3"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("blob", [bytes(range(32)), b"ab" * 32 + b"\n", b"vehicle link passphrase\n", b"  x  "])
+def test_that_the_mock_reads_a_key_file_as_the_companion_does(tmp_path, blob):
+    from companion.link import load_signing_key
+    from sitl_mock.link import read_key_file
+
+    path = tmp_path / "key"
+    path.write_bytes(blob)
+    assert read_key_file(str(path)) == load_signing_key(path) and len(read_key_file(str(path))) == 32

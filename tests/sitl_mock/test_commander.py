@@ -168,3 +168,22 @@ def test_that_the_parser_never_raises_on_arbitrary_bytes():
             assert msg.get_type() not in ("BAD_DATA",) and not msg.get_type().startswith("UNKNOWN")
     assert len(parser.parse(frame)) == 1  # a good frame after all that garbage still parses
     assert counters["rx_datagrams"] == 3001
+
+
+def test_that_a_signing_vehicle_takes_signed_messages_and_unsigned_heartbeats_only():
+    import collections
+
+    from sitl_mock.link import Parser, setup_signing
+    key, other = bytes(range(32)), bytes(32 * [7])
+    counters = collections.Counter()
+    parser = Parser(counters, key)
+    command = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0)  # arm
+    heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    signer, wrong = mavlink.MAVLink(None, 255, 190), mavlink.MAVLink(None, 255, 191)
+    setup_signing(signer, key, sign_outgoing=True)
+    setup_signing(wrong, other, sign_outgoing=True)
+    assert parser.parse(bytes(command.pack(mavlink.MAVLink(None, 255, 190)))) == []  # unsigned
+    assert parser.parse(bytes(command.pack(wrong))) == []  # signed with another key
+    assert counters["rx_bad_signature"] == 2
+    assert [m.get_type() for m in parser.parse(bytes(command.pack(signer)))] == ["COMMAND_LONG"]
+    assert [m.get_type() for m in parser.parse(bytes(heartbeat.pack(mavlink.MAVLink(None, 255, 190))))] == ["HEARTBEAT"]

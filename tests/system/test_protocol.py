@@ -1,6 +1,8 @@
 """The station link under resends, signing and bad input (sitl + companion processes, the test is the station)."""
 import math
 import os
+import re
+import socket
 import time
 
 import pytest
@@ -86,3 +88,31 @@ def test_that_with_signing_unsigned_presses_are_dropped_and_signed_ones_accepted
         st.close()
     db = system.db()
     assert db.execute("SELECT seq FROM presses").fetchall() == [(20,)]
+
+
+def test_that_a_signing_vehicle_flies_for_a_signing_companion_and_unsigned_1_1_telemetry_is_dropped(system, tmp_path):
+    # PX4 with a key on its SD card signs everything and takes only signed messages (but HEARTBEAT and
+    # RADIO_STATUS): flight 1 flying means the companion's commands and setpoints were signed and its
+    # telemetry check took the vehicle's signed messages; an unsigned sender posing as 1/1 is dropped
+    key_file = tmp_path / "vehicle.key"
+    key_file.write_text("vehicle link passphrase")
+    system.start("sitl", ["sitl", "--speed", "2", "--mavlink", f"udpout:127.0.0.1:{system.vport}",
+                          "--signing-key", str(key_file)])
+    comp = system.companion("--max-flights", "1", "--vehicle-signing-key", str(key_file))
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=40)
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    unsigned = mavlink.MAVLink(None, 1, 1)
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 1, 60), log_tail(comp)
+        for k in range(20):  # the fence corner, 20 times: never the vehicle's position
+            msg = mavlink.MAVLink_local_position_ned_message(k, 16.0, 16.0, -20.0, 0.0, 0.0, 0.0)
+            spoof.sendto(msg.pack(unsigned), ("127.0.0.1", system.vport))
+        assert _wait_exit(st, comp, 120) in (0, 1), log_tail(comp)
+    finally:
+        spoof.close()
+        st.close()
+    log = log_tail(comp, 100_000)
+    found = re.search(r"'vehicle_rx_unsigned_or_bad_signature': (\d+)", log)
+    assert found and int(found.group(1)) >= 20, log[-2000:]
+    flown = system.db().execute("SELECT outcome FROM flights WHERE k = 1").fetchone()
+    assert flown == ("flown",)
