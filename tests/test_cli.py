@@ -78,3 +78,14 @@ def test_that_bench_json_prints_one_object_last():
 def test_that_bench_rejects_an_unknown_part():
     res = _lfc("bench", "--only", "core,warp")
     assert res.returncode == 2 and "warp" in res.stderr
+
+
+@pytest.mark.parametrize("command", [["companion", "--state", "{tmp}/s.db", "--vehicle-signing-key", "{key}"],
+                                     ["companion", "--state", "{tmp}/s.db", "--signing-key", "{key}"],
+                                     ["sitl", "--signing-key", "{key}"]])
+def test_that_a_missing_or_empty_signing_key_file_exits_2_naming_it(tmp_path, command):
+    for key in (tmp_path / "missing.key", tmp_path / "empty.key"):
+        if key.name == "empty.key":
+            key.write_bytes(b"  \n")
+        res = _lfc(*[a.format(tmp=tmp_path, key=key) for a in command])
+        assert res.returncode == 2 and f"signing key {key}" in res.stderr, res.stderr
