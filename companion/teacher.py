@@ -6,9 +6,10 @@ the drone, extrapolated along its current velocity, is heading to miss the openi
 next gate (judged shortly before the drone reaches it), it decides on one of the six keys,
 and presses it after a human reaction time. Where the last flight landed off the target,
 it corrects that in the next flight (a person who has just watched the drone fall short
-knows it will again), one key for each axis it missed on (short and low: W, then up). Each gate and the landing are judged once per flight, so there are
-a few presses per flight at most. How a meant press comes out (slips, re-presses,
-double presses) is `companion.slips.OperatorModel`, seeded.
+knows it will again), one key for each axis it missed on (short and low: W, then up). Each
+gate and the landing are judged once per flight, so there are a few presses per flight at most.
+How a meant press comes out (slips, re-presses, double presses) is
+`companion.slips.OperatorModel`, seeded.
 
 Because it consumes a stream (`observe` one sample at a time), the same teacher drives the
 offline loop (samples of the plan) and, later, live telemetry on the ground-station link.

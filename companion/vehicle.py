@@ -148,7 +148,6 @@ class Vehicle:
         if known is not None and addr != known:  # a new connection (a rebooted vehicle or bridge): its clock
             self.rebooted = True  # may already have passed the old one, so say so here; the main thread re-handshakes
             self.flown.clear()
-            self._jump = None
         self._autopilot = (addr, now)
         kind = msg.get_msgId()
         if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -190,8 +189,8 @@ class Vehicle:
         the new track is the vehicle's position."""
         if _reachable(old, snap):
             return True
-        base, n = self._jump if self._jump is not None else (None, 0)
-        n = n + 1 if base is not None and _reachable(base, snap) else 1
+        jump = self._jump
+        n = jump[1] + 1 if jump is not None and _reachable(jump[0], snap) else 1
         if n >= POSITION_RESET_SAMPLES:
             self.counters["vehicle_position_reset"] += 1
             return True

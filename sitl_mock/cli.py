@@ -7,7 +7,8 @@
 URL: udpout:HOST:PORT (default PX4's udpout:127.0.0.1:14540) or udpin:HOST:PORT.
 --speed N runs N simulated seconds per wall second; every timestamp sent is simulation
 time. --signing-key FILE: MAVLink 2 signing, as PX4 with a key on its SD card (outgoing signed,
-incoming must be signed but HEARTBEAT and RADIO_STATUS; key file as `lfc companion`'s). Exit codes: 0 done (also on SIGTERM / SIGINT), 1 bench below its goal, 2 bad usage.
+incoming must be signed but HEARTBEAT and RADIO_STATUS; key file as `lfc companion`'s).
+Exit codes: 0 done (also on SIGTERM / SIGINT), 1 bench below its goal, 2 bad usage.
 """
 from __future__ import annotations
 
