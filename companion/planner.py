@@ -88,6 +88,10 @@ class PlannerSettings:
     osqp_eps_rel: float = 1e-3
     osqp_max_iter: int = 200
     osqp_rho: float = 0.1  # ADMM step size each SQP solve starts from (OSQP's default; adapted within a solve)
+    # OSQP 1.x also waits for the duality gap to fall below eps (on by default). A step direction
+    # needs the residual tests only: without the gap test the median QP here takes 25 ADMM
+    # iterations, not 125, and plans for the same theta and warm start cost the same to 1e-3
+    osqp_check_dualgap: bool = False
     stall_rtol: float = 1e-3  # a failed line search counts as converged below this predicted decrease
     cold_restart: bool = True  # if a warm-started solve does not converge, also try from hover
 
@@ -493,7 +497,7 @@ class Planner:
             solver.setup(P=p, q=q, A=a, l=self._lo.copy(), u=self._hi.copy(), verbose=False,
                          warm_starting=True, polishing=False, eps_abs=s.osqp_eps_abs,
                          eps_rel=s.osqp_eps_rel, max_iter=s.osqp_max_iter, adaptive_rho=True,
-                         rho=s.osqp_rho)
+                         rho=s.osqp_rho, check_dualgap=s.osqp_check_dualgap)
             self._solver = solver  # only once set up: a failed setup is tried again next time
         else:
             self._solver.update(q=q, l=self._lo.copy(), u=self._hi.copy(), Px=self._px.copy(), Ax=self._ax.copy())

@@ -84,12 +84,12 @@ def test_that_the_plan_is_as_good_as_ipopts(name, theta):
     assert plan.cost <= 1.01 * best, (plan.cost, best)
 
 
-def _assert_sound(plan, planner):
+def _assert_sound(plan, planner, region_tol_m=1e-2):
     assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and np.isfinite(plan.cost)
     vp = planner.vehicle
     assert np.all(plan.u >= vp.thrust_min_n - 1e-6) and np.all(plan.u <= vp.thrust_max_n + 1e-6)
     r = plan.pos_enu_m
-    assert np.all(r >= SCENARIO.region_lo_m - 1e-2) and np.all(r <= SCENARIO.region_hi_m + 1e-2), (
+    assert np.all(r >= SCENARIO.region_lo_m - region_tol_m) and np.all(r <= SCENARIO.region_hi_m + region_tol_m), (
         f"leaves the region by {max(np.max(SCENARIO.region_lo_m - r), np.max(r - SCENARIO.region_hi_m)):.3f} m "
         f"({plan.status})")
 
@@ -97,12 +97,21 @@ def _assert_sound(plan, planner):
 CORNERS_4D = [np.where(bits, [8, 8, 8, 0.5], [-8, -8, -8, 0.0]) for bits in itertools.product([0, 1], repeat=4)]
 
 
-@pytest.mark.xfail(reason="planner.py: the final nonlinear rollout may leave the region at concave/extreme theta "
-                          "(up to ~3 m at Omega_0 corners); QP bounds hold only on the linearised model", strict=False)
+@pytest.mark.xfail(reason="planner.py: the region is an exterior penalty (w = 1e4), whose optimum lies where "
+                          "its pull 2 w e balances the cost's: 3-9 cm outside a wall at several Omega_0 corners "
+                          "(w = 1e5 keeps them within 6 mm but makes the 4-D iteration 3x slower and the median "
+                          "8.5 flights); the setpoint fence clips the rest, see the 15 cm test below", strict=False)
 @pytest.mark.parametrize("theta", CORNERS_4D, ids=[str(t.tolist()) for t in CORNERS_4D])
 def test_that_plans_at_the_corners_of_omega0_stay_in_the_region_and_bounds(theta):
     planner = Planner(SCENARIO, "4d")
     _assert_sound(planner.solve(theta), planner)
+
+
+@pytest.mark.parametrize("theta", CORNERS_4D, ids=[str(t.tolist()) for t in CORNERS_4D])
+def test_that_plans_at_the_corners_of_omega0_stay_within_15_cm_of_the_region(theta):
+    """What the exterior penalty does guarantee at the corners (measured: at most 9.3 cm out)."""
+    planner = Planner(SCENARIO, "4d")
+    _assert_sound(planner.solve(theta), planner, region_tol_m=0.15)
 
 
 CORNERS_7D = [np.array(c, dtype=float) for c in (
@@ -187,3 +196,12 @@ def test_that_an_osqp_error_is_a_failed_plan_not_an_exception(monkeypatch):
     plan = planner.solve(planner.family.omega0_centre)
     assert not plan.ok and plan.status.startswith("qp_failed: OSQP error")
     assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u))
+
+
+def test_that_the_planner_settings_reach_osqp():
+    """OSQP ignores unknown keyword arguments: check that what PlannerSettings says is what runs."""
+    planner = Planner(SCENARIO, "4d")
+    planner.solve(planner.family.omega0_centre)
+    ran, s = planner._solver.settings, planner.settings
+    assert bool(ran.check_dualgap) == s.osqp_check_dualgap and not ran.polishing and not ran.verbose
+    assert ran.eps_abs == s.osqp_eps_abs and ran.eps_rel == s.osqp_eps_rel and ran.max_iter == s.osqp_max_iter
