@@ -75,10 +75,11 @@ class Verdict:
 
     key: Key
     t_s: float
-    probability: float
+    probability: float  # NaN when the model failed on this press (then rejected, `error` says why)
     accepted: bool
     next_key: Key | None
     interval_s: float | None
+    error: str | None = None
 
 
 def _ort_errors() -> tuple[type[BaseException], ...]:
@@ -101,6 +102,7 @@ class _HoldQueue:
         self.threshold = float(threshold)
         self.cap_s = float(cap_s)
         self._held: tuple[Key, float] | None = None
+        self.failures = 0  # decisions the model failed on (each press then rejected, never lost)
 
     def _probability(self, key: Key, next_key: Key | None, interval_s: float | None) -> float:
         raise NotImplementedError
@@ -110,7 +112,12 @@ class _HoldQueue:
         self._held = None
         if interval_s is not None and interval_s > min(self.cap_s, self.hold_timeout_s):
             next_key, interval_s = None, None
-        p = self._probability(key, next_key, interval_s)
+        try:
+            p = self._probability(key, next_key, interval_s)
+        except FilterError as err:
+            # a wrong cut costs more flights than a lost correction: without a verdict, reject
+            self.failures += 1
+            return Verdict(key, t_s, math.nan, False, next_key, interval_s, error=str(err))
         return Verdict(key, t_s, p, p >= self.threshold, next_key, interval_s)
 
     @property
@@ -166,6 +173,7 @@ class CorrectionFilter(_HoldQueue):
         self._row = np.zeros((1, N_FEATURES), dtype=np.float32)
         self._feed = {INPUT_NAME: self._row}
         self._outputs = [OUTPUT_NAME]
+        self._errors = _ort_errors() + (IndexError, TypeError)
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_MODEL_PATH, *, hold_timeout_s: float = INTERVAL_CAP_S,
@@ -190,10 +198,24 @@ class CorrectionFilter(_HoldQueue):
             raise FilterError(f"correction filter model {path}: not a valid ONNX model ({str(err).strip()[:200]})") from err
         cap_s = _check_session(session, path)
         filt = cls(session, path, cap_s, hold_timeout_s, threshold)
-        probe = filt.predict_proba(np.stack([features(k, None, None, cap_s=cap_s) for k in Key]))
-        if probe.shape != (len(Key),) or not np.all((probe >= 0.0) & (probe <= 1.0)):
-            raise FilterError(f"correction filter model {path}: outputs are not probabilities in [0, 1] ({probe!r})")
+        filt._probe()
         return filt
+
+    def _probe(self) -> None:
+        """Run every key pair at 9 intervals (and every key alone) one by one, as the daemon
+        does, and as one batch: a model that fails or leaves [0, 1] on any of them is refused
+        at start-up, not after a flight (FilterError)."""
+        rows = [(k, None, None) for k in Key]
+        rows += [(k, n, float(dt)) for k in Key for n in Key for dt in np.linspace(0.0, self.cap_s, 9)]
+        singles = np.array([self.probability(*r) for r in rows])
+        try:
+            batch = self.predict_proba(np.stack([features(*r, cap_s=self.cap_s) for r in rows]))
+        except self._errors as err:
+            raise FilterError(f"correction filter model {self.path}: fails on a batch of {len(rows)} "
+                              f"({str(err).strip()[:200]})") from err
+        if batch.shape != singles.shape or not np.all((batch >= 0.0) & (batch <= 1.0)):
+            raise FilterError(f"correction filter model {self.path}: batch outputs are not {len(rows)} "
+                              f"probabilities in [0, 1]")
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """[N, 13] features -> [N] probabilities that each press was meant."""
@@ -205,7 +227,16 @@ class CorrectionFilter(_HoldQueue):
     def probability(self, key: Key, next_key: Key | None, interval_s: float | None) -> float:
         """One decision, allocation-free: P(key was meant | next key, interval)."""
         fill_features(self._row[0], key, next_key, interval_s, cap_s=self.cap_s)
-        return float(self._session.run(self._outputs, self._feed)[0][0, 0])
+        try:
+            p = float(self._session.run(self._outputs, self._feed)[0][0, 0])
+        except self._errors as err:
+            raise FilterError(f"correction filter model {self.path}: failed on {Key(key).name} then "
+                              f"{'no key' if next_key is None else Key(next_key).name} "
+                              f"({str(err).strip()[:200]})") from err
+        if not 0.0 <= p <= 1.0:  # NaN too
+            raise FilterError(f"correction filter model {self.path}: gave {p!r} for {Key(key).name}, "
+                              f"not a probability in [0, 1]")
+        return p
 
     _probability = probability
 

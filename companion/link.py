@@ -133,7 +133,7 @@ class Endpoint:
         try:
             self.sock.bind((host, port) if kind == "udpin" else ("0.0.0.0", 0))
             self.destination = (socket.gethostbyname(host), port) if kind == "udpout" else None
-        except OSError as err:
+        except (OSError, ValueError) as err:  # ValueError: UnicodeError of a host name IDNA refuses ("a..b")
             self.sock.close()
             raise LinkError(f"cannot open {url!r}: {err}") from None
         self.sock.setblocking(False)

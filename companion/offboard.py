@@ -143,6 +143,8 @@ def return_waypoints(scenario, from_enu_m) -> list[np.ndarray]:
     widest frame, plus FRAME_CLEARANCE_M), along it, then in."""
     start = np.asarray(scenario.start_pos_enu_m, dtype=float)
     here = np.asarray(from_enu_m, dtype=float)
+    if not scenario.gates:  # nothing to fly around: straight back (the region is a box, so it stays inside)
+        return [here, start]
     y_hi = max(g.ref_enu_m[1] + g.width_m for g in scenario.gates) + FRAME_CLEARANCE_M
     y_lo = min(g.ref_enu_m[1] for g in scenario.gates) - FRAME_CLEARANCE_M
     lo, hi = scenario.region_lo_m, scenario.region_hi_m

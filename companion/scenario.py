@@ -124,6 +124,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file not found: {path}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: not valid TOML ({err})") from None
+    except (OSError, ValueError) as err:  # a directory, no permission, a NUL in the name
+        raise ScenarioError(f"scenario file {path} cannot be read ({err})") from None
     return parse_scenario(data, source=str(path))
 
 
@@ -135,9 +137,17 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioError(f"{source}: missing field '{where}{key}'")
         return table[key]
 
+    def finite(v) -> bool:  # TOML integers are unbounded: 1e400 as an integer is not a float
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        try:
+            return math.isfinite(float(v))
+        except OverflowError:
+            return False
+
     def number(table, key, where, positive=False, low=-MAX_ABS, high=MAX_ABS):
         v = get(table, key, where)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if not finite(v):
             raise ScenarioError(f"{source}: field '{where}{key}' must be a finite number, got {v!r}")
         if positive and v <= 0:
             raise ScenarioError(f"{source}: field '{where}{key}' must be positive, got {v!r}")
@@ -149,8 +159,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     def vector(table, key, where, n):
         v = get(table, key, where)
         ok = isinstance(v, list) and len(v) == n and all(
-            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and abs(c) <= MAX_ABS
-            for c in v)
+            finite(c) and abs(c) <= MAX_ABS for c in v)
         if not ok:
             raise ScenarioError(f"{source}: field '{where}{key}' must be {n} finite numbers within "
                                 f"±{MAX_ABS:g}, got {v!r}")
@@ -185,6 +194,8 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     inside(start_pos, "start.pos_enu_m")
     inside(target_pos, "target.pos_enu_m")
     weights_table = data.get("terminal_weights", {})
+    if not isinstance(weights_table, dict):
+        raise ScenarioError(f"{source}: field 'terminal_weights' must be a table, got {weights_table!r}")
     weights = {k: number(weights_table, k, "terminal_weights.", low=0.0, high=MAX_WEIGHT) if k in weights_table
                else 10.0
                for k in ("pos", "vel", "att", "rate")}

@@ -64,6 +64,9 @@ class Update:
             out.say(SEV_INFO, f"#{seq} {v.key.name} t={v.t_s:.2f} p={v.probability:.2f} "
                               f"{'accepted' if v.accepted else 'rejected'}")
             out.nvf("verdict", seq if v.accepted else -seq)
+            if v.error is not None:
+                out.say(SEV_WARNING, f"filter failed on #{seq}: rejected"[:50])
+                self.store.event("filter_failure", f"press #{seq}: {v.error}")
             if v.accepted:
                 corrections.append(Correction(v.key, v.t_s, self.session.step_of(v.t_s)))
         plan_before = self.session.plan

@@ -28,6 +28,8 @@ REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it re
 POSITION_JUMP_SPEED_M_S = 30.0  # a position sample further from the last than this speed allows
 POSITION_JUMP_SLACK_M = 2.0  # (plus this) is a glitch, not a flight: not the vehicle's position ...
 POSITION_RESET_SAMPLES = 3  # ... until this many samples in a row agree with it (an estimator reset)
+MAX_CLOCK_RATE = 100.0  # vehicle seconds a clock may advance per wall second (SITL runs faster than real time)
+CLOCK_SLACK_S = 1.0  # ... plus this: a sample further ahead is a glitch like a position jump
 OFFBOARD_CUSTOM_MODE = 6 << 16  # PX4 custom_mode = main_mode << 16 | sub_mode << 24 (PX4-NOTES.md)
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
@@ -36,6 +38,13 @@ PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "R
 def _reachable(old: VehicleSnapshot, snap: VehicleSnapshot) -> bool:
     dt_s = abs(snap.t_boot_ms - old.t_boot_ms) * 1e-3
     return math.dist(old.pos_enu_m, snap.pos_enu_m) <= POSITION_JUMP_SLACK_M + POSITION_JUMP_SPEED_M_S * dt_s
+
+
+def _clock_plausible(old: VehicleSnapshot, snap: VehicleSnapshot) -> bool:
+    """The vehicle's clock has not run ahead of the wall clock (a time_boot_ms of 2^32 - 1 after
+    100 s would otherwise make any position reachable, and become the setpoints' clock)."""
+    ahead_s = (snap.t_boot_ms - old.t_boot_ms) * 1e-3
+    return ahead_s <= CLOCK_SLACK_S + MAX_CLOCK_RATE * max(snap.wall_s - old.wall_s, 0.0)
 
 
 class VehicleLost(RuntimeError):
@@ -162,7 +171,8 @@ class Vehicle:
                 self.rebooted = True  # a new clock: the main thread re-handshakes
                 self.flown.clear()
             elif old is not None and not self.rebooted and not self._plausible(old, snap):
-                self.streamer.tick(VehicleSnapshot(snap.t_boot_ms, old.pos_enu_m, old.vel_enu_m_s, snap.wall_s))
+                clock_ms = snap.t_boot_ms if _clock_plausible(old, snap) else old.t_boot_ms
+                self.streamer.tick(VehicleSnapshot(clock_ms, old.pos_enu_m, old.vel_enu_m_s, snap.wall_s))
                 return  # the setpoints keep their clock; the position stays the last believed one
             self._jump = None
             self.snapshot = snap
@@ -182,19 +192,22 @@ class Vehicle:
                 pass
 
     def _plausible(self, old: VehicleSnapshot, snap: VehicleSnapshot) -> bool:
-        """Whether `snap` may follow `old`: within the distance POSITION_JUMP_SPEED_M_S allows over the
+        """Whether `snap` may follow `old`: its clock not ahead of the wall clock's pace
+        (`_clock_plausible`), and within the distance POSITION_JUMP_SPEED_M_S allows over the
         samples' time apart. A jump beyond it is counted and held back, and the last position stays
         (a glitch must not become the start of the way back, a setpoint jump); once
         POSITION_RESET_SAMPLES samples in a row agree with each other, the estimator was reset and
         the new track is the vehicle's position."""
-        if _reachable(old, snap):
+        clock_ok = _clock_plausible(old, snap)
+        if clock_ok and _reachable(old, snap):
             return True
         jump = self._jump
-        n = jump[1] + 1 if jump is not None and _reachable(jump[0], snap) else 1
+        agrees = jump is not None and _reachable(jump[0], snap) and _clock_plausible(jump[0], snap)
+        n = jump[1] + 1 if agrees else 1
         if n >= POSITION_RESET_SAMPLES:
             self.counters["vehicle_position_reset"] += 1
             return True
-        self.counters["vehicle_position_jump"] += 1
+        self.counters["vehicle_position_jump" if clock_ok else "vehicle_clock_jump"] += 1
         self._jump = (snap, n)
         return False
 

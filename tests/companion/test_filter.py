@@ -1,6 +1,8 @@
 """Tests of the correction filter's run time (companion/filter.py, paper III.A)."""
 from __future__ import annotations
 
+import math
+import re
 import subprocess
 import sys
 import textwrap
@@ -9,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.filter import (DEFAULT_MODEL_PATH, INTERVAL_CAP_S, CorrectionFilter, FilterError, PassThroughFilter,
-                              Verdict, _HoldQueue, bench, features)
+from companion.filter import (DEFAULT_MODEL_PATH, FEATURE_LAYOUT, FILTER_VERSION, INTERVAL_CAP_S, META_CAP,
+                              META_LAYOUT, META_VERSION, CorrectionFilter, FilterError, PassThroughFilter, Verdict,
+                              _HoldQueue, bench, features)
 from companion.keys import Key
 
 REPO = Path(__file__).resolve().parents[2]
@@ -218,3 +221,77 @@ def test_that_the_filter_runs_with_torch_impossible_to_import(tmp_path: Path) ->
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("ok")
+
+
+def _graph_model(tmp_path: Path, name: str, build) -> Path:
+    """A model with the right names, shapes and metadata whose graph `build(helper, tensor)` returns
+    (nodes, initialisers): it passes every load-time check on its interface."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes, inits = build(helper, numpy_helper)
+    graph = helper.make_graph(nodes, name, [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", 13])],
+                              [helper.make_tensor_value_info("probability", TensorProto.FLOAT, ["N", 1])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for key, value in ((META_VERSION, FILTER_VERSION), (META_LAYOUT, FEATURE_LAYOUT), (META_CAP, "1.0")):
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    path = tmp_path / f"{name}.onnx"
+    onnx.save(model, str(path))
+    return path
+
+
+def _batch_of_one_only(helper, nh):
+    """Reshapes its input to [1, 13]: runs one press at a time, fails on any batch."""
+    return ([helper.make_node("Reshape", ["features", "shape"], ["row"]),
+             helper.make_node("MatMul", ["row", "w"], ["probability"])],
+            [nh.from_array(np.array([1, 13], dtype=np.int64), "shape"),
+             nh.from_array(np.full((13, 1), 0.01, dtype=np.float32), "w")])
+
+
+def _fails_when_up_follows(helper, nh):
+    """Gathers out of range when the next key is UP (feature 6): fine for keys without a next key."""
+    select = np.zeros((13, 1), dtype=np.float32)
+    select[6] = 100.0
+    return ([helper.make_node("MatMul", ["features", "select"], ["s"]),
+             helper.make_node("Cast", ["s"], ["index"], to=1 + 6),  # INT64
+             helper.make_node("Gather", ["table", "index"], ["g"], axis=0),
+             helper.make_node("Reshape", ["g", "shape"], ["probability"])],
+            [nh.from_array(select, "select"), nh.from_array(np.full((13,), 0.7, dtype=np.float32), "table"),
+             nh.from_array(np.array([-1, 1], dtype=np.int64), "shape")])
+
+
+def _seven_with_a_next_key(helper, nh):
+    """0.5 without a next key, 7.5 with one: not a probability."""
+    weights = np.zeros((13, 1), dtype=np.float32)
+    weights[6:12] = 7.0
+    return ([helper.make_node("MatMul", ["features", "w"], ["s"]), helper.make_node("Add", ["s", "half"], ["probability"])],
+            [nh.from_array(weights, "w"), nh.from_array(np.array([0.5], dtype=np.float32), "half")])
+
+
+@pytest.mark.parametrize("build,match", [(_batch_of_one_only, "fails on a batch"),
+                                         (_fails_when_up_follows, "failed on UP then UP"),
+                                         (_seven_with_a_next_key, "not a probability")])
+def test_that_a_model_failing_on_some_key_pair_is_refused_at_load(tmp_path: Path, build, match: str) -> None:
+    """The load probe ran 6 presses without a next key as one batch; these models passed it and
+    then raised (or accepted a press at p = 7.5) after a flight, in the air (a fuzzing review)."""
+    path = _graph_model(tmp_path, build.__name__.strip("_"), build)
+    with pytest.raises(FilterError, match=re.escape(str(path)) + ".*" + match):
+        CorrectionFilter.load(path)
+
+
+def test_that_a_model_failing_at_run_time_rejects_the_press_and_says_why(tmp_path: Path) -> None:
+    """Past the probe (here: forced), a failing decision is a rejected verdict with p = NaN and
+    the error, counted; the queue goes on."""
+    import onnxruntime as ort
+
+    path = _graph_model(tmp_path, "up_fails", _fails_when_up_follows)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    filt = CorrectionFilter(session, path, 1.0, 1.0, 0.5)
+    assert filt.push(Key.W, 1.0) == []
+    (verdict,) = filt.push(Key.UP, 1.3)  # W decided with UP next: the model fails
+    assert not verdict.accepted and math.isnan(verdict.probability) and "failed on W then UP" in verdict.error
+    (after,) = filt.flush()  # UP alone: fine
+    assert after.key is Key.UP and after.probability == pytest.approx(0.7) and after.accepted and after.error is None
+    assert filt.failures == 1

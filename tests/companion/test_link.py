@@ -1,11 +1,12 @@
 """The companion's MAVLink endpoints: garbage is counted, signing drops unsigned commands."""
 import os
+import re
 import socket
 import time
 
 import pytest
 
-from companion.link import Endpoint, SourceRates, TokenBucket, load_signing_key, mavlink
+from companion.link import Endpoint, LinkError, SourceRates, TokenBucket, load_signing_key, mavlink
 
 KEY = bytes(range(32))
 
@@ -87,3 +88,13 @@ def test_that_received_messages_carry_their_sender_address():
                 break
         assert [m.src_addr for m in msgs] == [s.getsockname()]
     ep.close()
+
+
+@pytest.mark.parametrize("url", ["udpout:a..b:14550", "udpout:.:14550", "udpout:" + "x" * 64 + ".org:14550",
+                                 "tcp:127.0.0.1:5760", "udpout:127.0.0.1:0", "udpin:0.0.0.0:70000",
+                                 "udpout:127.0.0.1:x"])
+def test_that_a_bad_url_is_a_link_error_naming_it(url):
+    """A host name IDNA refuses raised UnicodeError past the OSError handler (a fuzzing review):
+    `lfc companion` and `lfc teacher` turn LinkError into exit 2."""
+    with pytest.raises(LinkError, match=re.escape(repr(url))):
+        Endpoint(url, 1, 191)

@@ -53,6 +53,11 @@ def test_that_the_paper_scenario_loads_with_its_numbers():
     (lambda t: t.replace("pos = 10.0", "pos = 1e308"), "terminal_weights.pos"),
     (lambda t: t.replace("att = 10.0", "att = -1.0"), "terminal_weights.att"),  # h must stay convex
     (lambda t: t.replace("x_m = [-16.0, 16.0]", "x_m = [-16.0, 1e9]"), "region.x_m"),
+    # TOML integers are unbounded, and math.isfinite of one beyond a float raised OverflowError
+    (lambda t: t.replace("dt_s = 0.1", "dt_s = 1" + "0" * 400), "dt_s"),
+    (lambda t: t.replace("pos_enu_m = [-16.0, 0.0, 4.0]", "pos_enu_m = [-16, 1" + "0" * 400 + ", 4]"),
+     "start.pos_enu_m"),
+    (lambda t: "terminal_weights = 5\n" + t.replace("[terminal_weights]", "[unused]"), "terminal_weights"),
 ])
 def test_that_a_broken_file_is_rejected_naming_the_field(tmp_path, edit, field):
     text = edit(PAPER)
@@ -68,6 +73,24 @@ def test_that_a_missing_or_unparsable_file_is_a_scenario_error(tmp_path):
         load_scenario(_broken(tmp_path, "horizon_steps = = 3"))
     with pytest.raises(ScenarioError):
         load_scenario("no_such_scenario")
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(ScenarioError, match="cannot be read"):
+        load_scenario(tmp_path / "dir.toml")
+    with pytest.raises(ScenarioError, match="cannot be read"):
+        load_scenario(str(tmp_path / "nul\0.toml"))
+
+
+def test_that_a_scenario_without_gates_loads_and_its_way_back_is_straight_to_the_start(tmp_path):
+    """No gates is a valid task (take off, land on the target); the way back used max() over the
+    gates and raised in the air (a fuzzing review)."""
+    from companion.offboard import path_clear_of_frames, return_waypoints
+
+    s = load_scenario(_broken(tmp_path, "gates = []\n" + PAPER.split("[[gates]]")[0]))
+    assert s.gates == ()
+    way = return_waypoints(s, s.target_pos_enu_m)
+    np.testing.assert_array_equal(way[0], s.target_pos_enu_m)
+    np.testing.assert_array_equal(way[-1], s.start_pos_enu_m)
+    assert path_clear_of_frames(s, np.array(way)) and s.check(np.array(way)).gates_passed == []
 
 
 def _line(p0, p1, n=60) -> np.ndarray:

@@ -117,6 +117,24 @@ def test_that_a_position_glitch_is_held_back_and_an_estimator_reset_is_taken_aft
     assert [round(p[1], 1) for _, p in v.flown] == [1.0, 1.4, 1.6, 80.4]  # glitches are not flown
 
 
+def test_that_a_clock_jumping_ahead_is_a_glitch_and_not_the_setpoints_clock():
+    # time_boot_ms 2^32 - 1 20 ms after 100 s made any position reachable (30 m/s times 4e6 s): the
+    # glitch became the position and the clock, and the next good sample looked like a reboot
+    relay = _Forwards()
+    ticks = []
+    relay.tick = ticks.append
+    counters = collections.Counter()
+    v = Vehicle(None, relay, relay, counters)
+    px4 = ("127.0.0.1", 14580)
+    v.on_message(_from(px4, _position(100_000, 1.0)), now=100.0)
+    v.on_message(_from(px4, _position(0xFFFFFFFF, 9e4)), now=100.02)
+    assert _north_m(v) == 1.0 and v.snapshot.t_boot_ms == 100_000 and counters["vehicle_clock_jump"] == 1
+    assert ticks[-1].t_boot_ms == 100_000  # the setpoints keep the believed clock
+    v.on_message(_from(px4, _position(100_040, 1.1)), now=100.04)
+    assert _north_m(v) == 1.1 and not v.rebooted and len(v.flown) == 2
+    assert counters["vehicle_position_jump"] == 0
+
+
 def _north_m(v) -> float:
     return round(float(v.snapshot.pos_enu_m[1]), 3)  # float32 on the wire
 
