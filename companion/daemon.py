@@ -198,15 +198,19 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, LinkError, StoreError) as err:
         print(f"lfc companion: error: {err}", file=sys.stderr)
         return 2
-    meta = store.meta()
-    want = {"scenario": scenario.name, "cost": args.cost}
-    for name, value in want.items():
-        if name in meta and meta[name] != value:
-            print(f"lfc companion: error: state file {args.state} is a session of {name} {meta[name]!r}, "
-                  f"not {value!r}", file=sys.stderr)
-            return 2
-        store.set_meta(name, value)
-    store.set_meta("filter", args.filter)
+    try:
+        meta = store.meta()
+        want = {"scenario": scenario.name, "cost": args.cost}
+        for name, value in want.items():
+            if name in meta and meta[name] != value:
+                print(f"lfc companion: error: state file {args.state} is a session of {name} {meta[name]!r}, "
+                      f"not {value!r}", file=sys.stderr)
+                return 2
+            store.set_meta(name, value)
+        store.set_meta("filter", args.filter)
+    except StoreError as err:  # e.g. a journal we may read but not write
+        print(f"lfc companion: error: {err}", file=sys.stderr)
+        return 2
     try:
         session = TeachingSession(scenario, args.cost)
     except PlannerError as err:  # no finite first plan, not even hovering: the scenario cannot be flown

@@ -19,6 +19,8 @@ rebuild Omega_k; the last flight row not decided (decided_wall NULL) is decided 
 one without an outcome is the interrupted flight. A flight's outcome says how it ended ("flown"
 or "interrupted") and stays so once its presses are decided (version 1 overwrote it with
 "decided"; opening a version-1 file migrates it, keeping "decided" where the end is unknown).
+A file that has tables but is not a journal (another program's SQLite file, a table with other
+columns) is refused before anything is written to it, and left as it was.
 """
 from __future__ import annotations
 
@@ -63,6 +65,23 @@ CREATE TABLE IF NOT EXISTS events(
 
 class StoreError(RuntimeError):
     """The journal cannot be opened or written (the message names the file)."""
+
+
+def _schema_columns() -> dict[str, set[str]]:
+    """Each table of _SCHEMA and its column names (made in memory, so the schema is said once)."""
+    db = sqlite3.connect(":memory:")
+    try:
+        db.executescript(_SCHEMA)
+        names = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                          "AND name NOT LIKE 'sqlite_%'")]
+        return {t: {r[1] for r in db.execute(f"PRAGMA table_info({t})")} for t in names}
+    finally:
+        db.close()
+
+
+# the columns of our tables in a journal of each version read (1: flights without decided_wall)
+_COLUMNS = {SCHEMA_VERSION: _schema_columns()}
+_COLUMNS[1] = {**_COLUMNS[SCHEMA_VERSION], "flights": _COLUMNS[SCHEMA_VERSION]["flights"] - {"decided_wall"}}
 
 
 @dataclass(frozen=True)
@@ -117,21 +136,62 @@ class Store:
         self.lock = threading.RLock()  # the daemon's main and ground-station threads both write
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StoreError(f"state file {self.path}: cannot create the folder {err.filename or self.path.parent} "
+                             f"({err.strerror or err})") from None
+        try:
             self.db = sqlite3.connect(str(self.path), timeout=10.0, isolation_level=None,
                                       check_same_thread=False)
+        except sqlite3.Error as err:
+            raise StoreError(f"state file {self.path}: {err}") from None
+        try:
+            version = self._check_ours()  # before anything is written: a file not ours is left as it is
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")
             self.db.executescript(_SCHEMA)
-            row = self.db.execute("SELECT version FROM schema_version").fetchone()
-            if row is None:
+            if version is None:
                 self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
-            elif row[0] == 1:
+            elif version == 1:
                 self._migrate_from_1()
-            elif row[0] != SCHEMA_VERSION:
-                raise StoreError(f"state file {self.path}: schema version {row[0]}, this companion "
-                                 f"reads version {SCHEMA_VERSION}")
         except sqlite3.Error as err:
+            self.db.close()
             raise StoreError(f"state file {self.path}: {err}") from None
+        except StoreError:
+            self.db.close()
+            raise
+
+    def _check_ours(self) -> int | None:
+        """The file's schema version, read without writing anything (None: no version row yet,
+        a new journal); StoreError where the file has tables but is not an lfc journal: no
+        schema_version, a version this companion does not read, or one of our tables with
+        other columns than that version has."""
+        tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                                "AND name NOT LIKE 'sqlite_%'")}
+        if not tables:
+            return None
+        if "schema_version" not in tables:
+            raise StoreError(f"state file {self.path} is not an lfc journal (no schema_version table; "
+                             f"it has {', '.join(sorted(tables))})")
+        if self._columns("schema_version") != _COLUMNS[SCHEMA_VERSION]["schema_version"]:
+            raise StoreError(f"state file {self.path} is not an lfc journal (its schema_version table has "
+                             f"columns {', '.join(sorted(self._columns('schema_version')))})")
+        row = self.db.execute("SELECT version FROM schema_version").fetchone()
+        version = None if row is None else row[0]
+        if version is not None and version not in _COLUMNS:
+            raise StoreError(f"state file {self.path}: schema version {version!r}, this companion "
+                             f"reads version {SCHEMA_VERSION}")
+        expected = _COLUMNS[SCHEMA_VERSION if version is None else version]
+        for table in sorted(tables & expected.keys()):  # a table not there yet is created
+            have = self._columns(table)
+            if have != expected[table]:
+                missing, extra = sorted(expected[table] - have), sorted(have - expected[table])
+                why = "; ".join(([f"no column {', '.join(missing)}"] if missing else [])
+                                + ([f"unknown column {', '.join(extra)}"] if extra else []))
+                raise StoreError(f"state file {self.path} is not an lfc journal (table {table}: {why})")
+        return version
+
+    def _columns(self, table: str) -> set[str]:
+        return {r[1] for r in self.db.execute(f"PRAGMA table_info({table})")}
 
     def _migrate_from_1(self) -> None:
         """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight."""
@@ -147,6 +207,14 @@ class Store:
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
 
+    def _read(self, sql: str, args=()) -> list[tuple]:
+        """The rows of a query; StoreError naming the file where SQLite cannot read them."""
+        try:
+            with self.lock:
+                return self.db.execute(sql, args).fetchall()
+        except sqlite3.Error as err:
+            raise StoreError(f"state file {self.path}: {err}") from None
+
     def close(self) -> None:
         self.db.close()
 
@@ -155,14 +223,14 @@ class Store:
         self._write("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, str(value)))
 
     def meta(self) -> dict[str, str]:
-        return dict(self.db.execute("SELECT key, value FROM meta").fetchall())
+        return dict(self._read("SELECT key, value FROM meta"))
 
     def event(self, kind: str, text: str) -> None:
         self._write("INSERT INTO events(wall, kind, text) VALUES (?, ?, ?)", (time.time(), kind, text))
 
     def events(self, kind: str | None = None) -> list[tuple[float, str, str]]:
         q = "SELECT wall, kind, text FROM events" + (" WHERE kind = ?" if kind else "") + " ORDER BY id"
-        return self.db.execute(q, (kind,) if kind else ()).fetchall()
+        return self._read(q, (kind,) if kind else ())
 
     # --- flights ----------------------------------------------------------------------
     def begin_flight(self, k: int, theta, volume: float, cuts: int, plan_status: str, plan_ok: bool,
@@ -187,9 +255,8 @@ class Store:
                      int(bool(success)), k))
 
     def flights(self) -> list[FlightRow]:
-        rows = self.db.execute("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
-                               "flown, gates_passed, landing_error_m, success, decided_wall FROM flights "
-                               "ORDER BY k").fetchall()
+        rows = self._read("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
+                          "flown, gates_passed, landing_error_m, success, decided_wall FROM flights ORDER BY k")
         return [FlightRow(r[0], self._parse(f"flight {r[0]}'s theta", json.loads, r[1]), r[2], r[3], r[4], _arr(r[5]),
                           _arr(r[6]), r[7], r[8], _arr(r[9]),
                           None if r[10] is None else self._parse(f"flight {r[0]}'s gates_passed", json.loads, r[10]),
@@ -227,14 +294,14 @@ class Store:
             raise StoreError(f"state file {self.path}: {err}") from None
 
     def press(self, seq: int) -> PressRow | None:
-        r = self.db.execute("SELECT seq, flight, key, t_s, step, verdict, probability FROM presses WHERE seq = ?",
-                            (seq,)).fetchone()
-        return None if r is None else PressRow(*r)
+        rows = self._read("SELECT seq, flight, key, t_s, step, verdict, probability FROM presses WHERE seq = ?",
+                          (seq,))
+        return PressRow(*rows[0]) if rows else None
 
     def presses(self, flight: int | None = None) -> list[PressRow]:
         q = "SELECT seq, flight, key, t_s, step, verdict, probability FROM presses"
-        rows = self.db.execute(q + (" WHERE flight = ?" if flight is not None else "") + " ORDER BY t_s, id",
-                               (flight,) if flight is not None else ()).fetchall()
+        rows = self._read(q + (" WHERE flight = ?" if flight is not None else "") + " ORDER BY t_s, id",
+                          (flight,) if flight is not None else ())
         for r in rows:
             if r[2] not in VALID_KEYS or not isinstance(r[3], (int, float)) or not math.isfinite(r[3]):
                 raise StoreError(f"state file {self.path}: press {r[0]} is corrupt (key {r[2]!r}, t_s {r[3]!r})")
@@ -261,7 +328,7 @@ class Store:
 
     def active_cuts(self) -> list[Hyperplane]:
         """The applied cuts still in force, in the order they were applied."""
-        rows = self.db.execute("SELECT id, normal, offset, steps FROM cuts WHERE active = 1 ORDER BY id").fetchall()
+        rows = self._read("SELECT id, normal, offset, steps FROM cuts WHERE active = 1 ORDER BY id")
 
         def cut(row):
             _, n, o, s = row
@@ -272,10 +339,10 @@ class Store:
     def undo_cut(self) -> bool:
         """Deactivate the last active cut; False if there is none."""
         with self.lock:
-            row = self.db.execute("SELECT id FROM cuts WHERE active = 1 ORDER BY id DESC LIMIT 1").fetchone()
-            if row is None:
+            rows = self._read("SELECT id FROM cuts WHERE active = 1 ORDER BY id DESC LIMIT 1")
+            if not rows:
                 return False
-            self._write("UPDATE cuts SET active = 0, reason = 'undone' WHERE id = ?", (row[0],))
+            self._write("UPDATE cuts SET active = 0, reason = 'undone' WHERE id = ?", (rows[0][0],))
             return True
 
     def reset_cuts(self) -> None:
@@ -283,9 +350,11 @@ class Store:
 
     def counts(self) -> dict[str, int]:
         """Presses received / accepted / rejected / undecided, cuts applied."""
-        q = self.db.execute
-        return {"received": q("SELECT COUNT(*) FROM presses").fetchone()[0],
-                "accepted": q("SELECT COUNT(*) FROM presses WHERE verdict = 'accepted'").fetchone()[0],
-                "rejected": q("SELECT COUNT(*) FROM presses WHERE verdict = 'rejected'").fetchone()[0],
-                "undecided": q("SELECT COUNT(*) FROM presses WHERE verdict IS NULL").fetchone()[0],
-                "cuts": q("SELECT COUNT(*) FROM cuts WHERE active = 1").fetchone()[0]}
+        def q(sql):
+            return self._read(sql)[0][0]
+
+        return {"received": q("SELECT COUNT(*) FROM presses"),
+                "accepted": q("SELECT COUNT(*) FROM presses WHERE verdict = 'accepted'"),
+                "rejected": q("SELECT COUNT(*) FROM presses WHERE verdict = 'rejected'"),
+                "undecided": q("SELECT COUNT(*) FROM presses WHERE verdict IS NULL"),
+                "cuts": q("SELECT COUNT(*) FROM cuts WHERE active = 1")}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import socket
@@ -89,6 +90,17 @@ def flight_table(state_db: Path) -> tuple[str, dict]:
     return "\n".join(lines), summary
 
 
+def _positive_seconds(text: str) -> float:
+    """A time limit: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0: {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfc demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="out/demo", help="journal, logs and report go here")
@@ -97,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-flights", type=int, default=20)
     p.add_argument("--filter", choices=("on", "off"), default="on")
     p.add_argument("--seed", type=seed_int, default=DEMO_TEACHER_SEED, help="the simulated operator's seed")
-    p.add_argument("--timeout", type=float, default=270.0, help="wall seconds for the session")
+    p.add_argument("--timeout", type=_positive_seconds, default=270.0, help="wall seconds for the session")
     return p
 
 
@@ -108,14 +120,19 @@ def main(argv: list[str] | None = None) -> int:
         print("lfc demo: error: --speed in (0, 50], --slip-rate in [0, 1], --max-flights >= 1", file=sys.stderr)
         return 2
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     state_db = out / "state.db"
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(state_db) + suffix).unlink(missing_ok=True)
+    try:  # before anything starts: an output folder that cannot be written is bad usage
+        out.mkdir(parents=True, exist_ok=True)
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(state_db) + suffix).unlink(missing_ok=True)
+        logs = {name: open(out / f"{name}.log", "w") for name in ("sitl", "companion", "teacher")}
+    except OSError as err:
+        print(f"lfc demo: error: cannot write to --out {out}: {err.strerror or err} ({err.filename or out})",
+              file=sys.stderr)
+        return 2
     vport, gport = free_udp_port(), free_udp_port()
     lfc, env = lfc_command(), child_env()
     procs: dict[str, subprocess.Popen] = {}
-    logs = {name: open(out / f"{name}.log", "w") for name in ("sitl", "companion", "teacher")}
     t_start = time.monotonic()
     rc_companion = None
     try:

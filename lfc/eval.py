@@ -291,6 +291,12 @@ def main(argv: list[str] | None = None) -> int:
     default = QUICK_MAX_FLIGHTS if args.quick else None
     max_flights = {"4d": args.max_flights_4d or default or MAX_FLIGHTS["4d"],
                    "7d": args.max_flights_7d or default or MAX_FLIGHTS["7d"]}
+    try:  # before any session runs: an output folder that cannot be made is bad usage
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(f"lfc eval: error: cannot create --out {args.out}: {err.strerror or err} ({err.filename or args.out})",
+              file=sys.stderr)
+        return 2
     summary = evaluate(args.seeds, args.workers, args.out, args.quick, max_flights)
     if args.json:
         print(json.dumps(summary))

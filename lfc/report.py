@@ -2,7 +2,8 @@
 
 Writes DIR/flight_KK.png (the flown and planned trajectory of each flight with the gate
 frames, 3-D and x-z views) and DIR/theta.png (theta and the ellipsoid volume per flight).
-Exit 0, or 2 for a missing or unreadable journal.
+Exit 0, or 2 for a missing or unreadable journal, an unknown scenario or an output folder
+that cannot be written.
 """
 from __future__ import annotations
 
@@ -109,15 +110,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="output folder (default: beside the journal)")
     p.add_argument("--scenario", default=None)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    from companion.scenario import ScenarioError
     from companion.store import StoreError
 
     if not Path(args.state_db).is_file():
         print(f"lfc report: error: no journal at {args.state_db}", file=sys.stderr)
         return 2
+    out = Path(args.out or Path(args.state_db).parent)
     try:
-        paths = render(args.state_db, args.out or Path(args.state_db).parent, args.scenario)
-    except StoreError as err:
+        paths = render(args.state_db, out, args.scenario)
+    except (StoreError, ScenarioError) as err:
         print(f"lfc report: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the output folder cannot be made or written (e.g. under a file)
+        print(f"lfc report: error: cannot write the report to {out}: {err.strerror or err} "
+              f"({err.filename or out})", file=sys.stderr)
         return 2
     for path in paths:
         print(path)

@@ -39,6 +39,17 @@ def _positive(text: str) -> float:
     return value
 
 
+def _seed(text: str) -> int:
+    """A seed numpy's generators take: a non-negative integer (as every `lfc` --seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+    return value
+
+
 def _wind(text: str) -> float:
     value = float(text)
     if not (0.0 <= value <= 30.0):
@@ -59,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14540", metavar="URL",
                    help="pymavlink connection string: udpout:HOST:PORT or udpin:HOST:PORT")
     p.add_argument("--speed", type=_positive, default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--seed", type=int, default=0, help="seed of wind and sensor noise")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of wind and sensor noise (>= 0)")
     p.add_argument("--wind", type=_wind, default=0.0, metavar="M", help="gust std in m/s (0: calm)")
     p.add_argument("--noise", action="store_true", help="add typical EKF-like estimate noise")
     p.add_argument("--home-enu", type=float, nargs=3, default=(-16.0, 0.0, 0.0), metavar=("X", "Y", "Z"),

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,7 +48,7 @@ def test_that_bad_learn_arguments_exit_2(args):
     assert res.returncode == 2 and "usage" in res.stderr
 
 
-@pytest.mark.parametrize("subcommand", ["learn", "teacher", "demo", "train"])
+@pytest.mark.parametrize("subcommand", ["learn", "teacher", "demo", "train", "sitl"])
 @pytest.mark.parametrize("seed", ["-1", "7.5"])
 def test_that_every_seed_option_rejects_what_numpy_cannot_seed_with_exit_2(subcommand, seed):
     # a negative seed used to reach numpy's SeedSequence and end in a traceback (exit 1)
@@ -89,3 +90,68 @@ def test_that_a_missing_or_empty_signing_key_file_exits_2_naming_it(tmp_path, co
             key.write_bytes(b"  \n")
         res = _lfc(*[a.format(tmp=tmp_path, key=key) for a in command])
         assert res.returncode == 2 and f"signing key {key}" in res.stderr, res.stderr
+
+
+def _journal(path: Path) -> Path:
+    from companion.store import Store
+
+    s = Store(path)
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.close()
+    return path
+
+
+@pytest.mark.parametrize("command", [["companion", "--filter", "off", "--state", "{db}"], ["report", "{db}"]])
+@pytest.mark.parametrize("table", ["flights(a)", "meta(x)", "presses(x)"])
+def test_that_a_foreign_sqlite_file_as_the_journal_exits_2_and_is_left_as_it_was(tmp_path, command, table):
+    import sqlite3
+
+    db = tmp_path / "foreign.db"
+    con = sqlite3.connect(str(db))
+    con.execute(f"CREATE TABLE {table}")
+    con.commit()
+    con.close()
+    before = db.read_bytes()
+    res = _lfc(*[a.format(db=db) for a in command])
+    assert res.returncode == 2 and f"{db} is not an lfc journal" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and db.read_bytes() == before
+
+
+@pytest.mark.parametrize("under", ["file", "missing_root"])
+def test_that_a_companion_state_path_that_cannot_be_made_exits_2_naming_it(tmp_path, under):
+    (tmp_path / "file").write_text("not a folder")
+    state = tmp_path / "file" / "x.db" if under == "file" else Path("/proc/no-such-dir/x.db")
+    res = _lfc("companion", "--filter", "off", "--state", str(state))
+    assert res.returncode == 2 and f"state file {state}: cannot create the folder" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("command", [["report", "{db}", "--out", "{out}"], ["demo", "--out", "{out}"],
+                                     ["eval", "--quick", "--seeds", "1", "--out", "{out}"],
+                                     ["train", "--n", "20", "--fresh", "1", "--out", "{out}/x.onnx"],
+                                     ["train", "--n", "20", "--fresh", "1", "--out", "{tmp}/x.onnx",
+                                      "--png", "{out}/x.png"]])
+def test_that_an_output_path_under_a_regular_file_exits_2_before_any_work(tmp_path, command):
+    # these ended in NotADirectoryError / FileExistsError, `lfc train` only after training
+    if command[0] == "train":
+        pytest.importorskip("torch")
+        pytest.importorskip("onnx")
+    (tmp_path / "file").write_text("not a folder")
+    db = _journal(tmp_path / "s.db")
+    out = tmp_path / "file" / "x"
+    res = _lfc(*[a.format(db=db, out=out, tmp=tmp_path) for a in command], timeout=30)
+    assert res.returncode == 2 and "error: cannot" in res.stderr and str(tmp_path / "file") in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "x.onnx").exists()
+
+
+def test_that_report_with_an_unknown_scenario_exits_2_naming_it(tmp_path):
+    res = _lfc("report", str(_journal(tmp_path / "s.db")), "--scenario", "nosuch", "--out", str(tmp_path))
+    assert res.returncode == 2 and "nosuch" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("timeout", ["-1", "0", "nan", "inf"])
+def test_that_a_demo_timeout_that_is_not_a_positive_number_of_seconds_exits_2(tmp_path, timeout):
+    # --timeout -1 started the three processes, stopped them at once and exited 1
+    res = _lfc("demo", "--timeout", timeout, "--out", str(tmp_path / "demo"))
+    assert res.returncode == 2 and "--timeout" in res.stderr, res.stderr
+    assert not (tmp_path / "demo").exists()

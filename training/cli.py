@@ -4,13 +4,15 @@
 
 Needs the 'train' extra (torch, onnx, matplotlib); without it, a one-line message and exit 2.
 The last stdout line with --json is the metrics object (see training/train.py).
-Exit codes: 0 done, 1 torch and onnxruntime disagree on the test split (> 1e-5), 2 bad usage.
+Exit codes: 0 done, 1 torch and onnxruntime disagree on the test split (> 1e-5), 2 bad usage
+(also an --out or --png that cannot be written, found before training).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from companion.filter import DEFAULT_MODEL_PATH
@@ -30,6 +32,20 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _unwritable(path: Path) -> str | None:
+    """Why a file cannot be written at `path` (its folder made if missing), or None: checked
+    before training, so that a bad --out or --png fails at once, not after the work."""
+    if path.is_dir():
+        return "it is a folder"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as err:
+        return f"{err.strerror or err} ({err.filename or path.parent})"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse, train, export, report; see the module docstring."""
     args = _parser().parse_args(argv)
@@ -45,6 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     from training.train import format_table, train_filter
 
     png = args.png or Path(DEFAULT_MODEL_PATH).parent.parent / "out" / "train" / "learning_curve.png"
+    for option, path in (("--out", args.out), ("--png", png)):
+        problem = _unwritable(path)
+        if problem:
+            print(f"lfc train: error: cannot write {option} {path}: {problem}", file=sys.stderr)
+            return 2
     result = train_filter(seed=args.seed, n=args.n, out=args.out, png=png, n_fresh=args.fresh)
     print(format_table(result))
     if args.json:

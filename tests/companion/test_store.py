@@ -118,3 +118,61 @@ def test_that_a_sound_journal_reads_back(tmp_path):
     s.check_readable()
     assert len(s.active_cuts()) == 1 and s.presses()[0].key == 3
     s.close()
+
+
+def _tables(path):
+    db = sqlite3.connect(str(path))
+    try:
+        return sorted(r[0] for r in db.execute("SELECT name FROM sqlite_master"))
+    finally:
+        db.close()
+
+
+@pytest.mark.parametrize("sql", [
+    "CREATE TABLE flights(a)",
+    "CREATE TABLE meta(x)",
+    "CREATE TABLE presses(x)",
+    "CREATE TABLE notes(text); INSERT INTO notes VALUES ('keep me')",
+    "CREATE TABLE schema_version(version); INSERT INTO schema_version VALUES (2); CREATE TABLE flights(a)",
+    "CREATE TABLE schema_version(v); INSERT INTO schema_version VALUES (2)",
+])
+def test_that_a_file_that_is_not_a_journal_is_refused_and_left_byte_for_byte(tmp_path, sql):
+    # another program's SQLite file was switched to WAL and given our tables before the SQL failed
+    path = tmp_path / "foreign.db"
+    db = sqlite3.connect(str(path))
+    db.executescript(sql)
+    db.close()
+    before, tables = path.read_bytes(), _tables(path)
+    with pytest.raises(StoreError, match=f"state file {path} is not an lfc journal"):
+        Store(path)
+    assert path.read_bytes() == before and _tables(path) == tables
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["foreign.db"]  # no -wal / -shm left beside it
+
+
+def test_that_an_empty_file_becomes_a_journal(tmp_path):
+    path = tmp_path / "empty.db"
+    path.touch()
+    s = Store(path)
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION
+    assert s.flights() == [] and s.meta() == {}
+    s.close()
+
+
+def test_that_a_journal_under_a_regular_file_is_refused_naming_it(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(StoreError, match=f"state file {tmp_path / 'file' / 's.db'}: cannot create the folder"):
+        Store(tmp_path / "file" / "s.db")
+
+
+def test_that_a_read_sqlite_cannot_answer_is_a_store_error(tmp_path):
+    path = tmp_path / "s.db"
+    _journal_with_one_decided_flight(path)
+    s = Store(path)
+    db = sqlite3.connect(str(path))  # the tables replaced under an open journal
+    db.executescript("DROP TABLE cuts; CREATE TABLE cuts(x); DROP TABLE flights; CREATE TABLE flights(x); "
+                     "DROP TABLE meta; CREATE TABLE meta(x); DROP TABLE presses; CREATE TABLE presses(x)")
+    db.close()
+    for read in (s.active_cuts, s.flights, s.meta, s.presses, s.counts, lambda: s.press(1), s.undo_cut):
+        with pytest.raises(StoreError, match=f"state file {path}: no such column"):
+            read()
+    s.close()
