@@ -207,6 +207,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"not {value!r}", file=sys.stderr)
                 return 2
             store.set_meta(name, value)
+        # the same name is not the same task: a journal from before the fingerprint takes this one
+        if meta.get("scenario_sha256", scenario.fingerprint) != scenario.fingerprint:
+            print(f"lfc companion: error: state file {args.state} is a session of another scenario "
+                  f"{scenario.name!r} (its numbers have changed since: region, start, target, gates or "
+                  f"weights); use a new --state file", file=sys.stderr)
+            return 2
+        store.set_meta("scenario_sha256", scenario.fingerprint)
         store.set_meta("filter", args.filter)
     except StoreError as err:  # e.g. a journal we may read but not write
         print(f"lfc companion: error: {err}", file=sys.stderr)

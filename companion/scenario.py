@@ -7,6 +7,8 @@ every gate, and the final position is within `landing_tolerance_m` of the target
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -93,6 +95,21 @@ class Scenario:
     target_quat_wxyz: np.ndarray
     terminal_weights: dict[str, float]
     gates: tuple[Gate, ...]
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of every number of the task (not its name): a journal records it, so that a
+        session is never resumed against a scenario whose region, start, target, gates or
+        weights have changed since (its cuts were made on other plans)."""
+        numbers = {
+            "horizon_steps": self.horizon_steps, "dt_s": self.dt_s, "landing_tolerance_m": self.landing_tolerance_m,
+            "region": [self.region_lo_m.tolist(), self.region_hi_m.tolist()],
+            "start": [self.start_pos_enu_m.tolist(), self.start_quat_wxyz.tolist()],
+            "target": [self.target_pos_enu_m.tolist(), self.target_quat_wxyz.tolist()],
+            "terminal_weights": sorted(self.terminal_weights.items()),
+            "gates": [[g.ref_enu_m, g.width_m, g.height_m, g.thickness_m] for g in self.gates],
+        }
+        return hashlib.sha256(json.dumps(numbers, sort_keys=True).encode()).hexdigest()
 
     @property
     def flight_duration_s(self) -> float:

@@ -155,3 +155,17 @@ def test_that_a_demo_timeout_that_is_not_a_positive_number_of_seconds_exits_2(tm
     res = _lfc("demo", "--timeout", timeout, "--out", str(tmp_path / "demo"))
     assert res.returncode == 2 and "--timeout" in res.stderr, res.stderr
     assert not (tmp_path / "demo").exists()
+
+
+def test_that_a_journal_of_a_scenario_whose_numbers_changed_is_refused(tmp_path):
+    # the same name is not the same task: the cuts of a journal were made on another scenario's plans
+    from companion.store import Store
+
+    db = tmp_path / "s.db"
+    store = Store(db)
+    for key, value in (("scenario", "paper"), ("cost", "4d"), ("scenario_sha256", "0" * 64)):
+        store.set_meta(key, value)
+    store.close()
+    res = _lfc("companion", "--filter", "off", "--state", str(db))
+    assert res.returncode == 2 and "session of another scenario 'paper'" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr

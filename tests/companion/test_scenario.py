@@ -136,3 +136,11 @@ def test_that_check_rejects_non_finite_or_malformed_trajectories():
     assert not s.check(bad).success
     assert not s.check(np.zeros((1, 3))).success
     assert not s.check(np.zeros((10, 2))).success
+
+
+def test_that_the_fingerprint_follows_the_numbers_not_the_name(tmp_path):
+    paper = load_scenario("paper")
+    renamed = load_scenario(_broken(tmp_path, PAPER.replace('name = "paper"', 'name = "other"')))
+    moved = load_scenario(_broken(tmp_path, PAPER.replace("ref_enu_m = [10.0, -5.0, 7.5]", "ref_enu_m = [10.0, -5.0, 7.0]")))
+    assert renamed.name == "other" and renamed.fingerprint == paper.fingerprint == load_scenario("paper").fingerprint
+    assert moved.fingerprint != paper.fingerprint and len(paper.fingerprint) == 64
