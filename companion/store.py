@@ -265,7 +265,9 @@ class Store:
     def check_readable(self) -> None:
         """Read every row resume reads; StoreError naming the first corrupt one (checked before
         the daemon starts, so that a damaged journal is refused, and kept as it is)."""
-        self.flights()
+        bad = [f.k for f in self.flights() if f.k < 1]
+        if bad:  # flights are numbered from 1: a resume would fly flight k + 1 = 0, -4, ...
+            raise StoreError(f"state file {self.path}: flight number {bad[0]} is corrupt (flights count from 1)")
         self.presses()
         self.active_cuts()
 

@@ -94,6 +94,7 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE flights SET gates_passed = '[tru'", "flight 1's gates_passed"),
     ("UPDATE presses SET key = 99", "press 1"),
     ("UPDATE presses SET t_s = 'soon'", "press 1"),
+    ("UPDATE flights SET k = -5", "flight number -5"),  # resumed as flight -4
 ])
 def test_that_a_damaged_journal_is_refused_naming_the_row_and_kept(tmp_path, sql, what):
     # each of these ended resume in a traceback (a fuzzing review edited the journal by hand)
