@@ -56,6 +56,32 @@ def parse_url(url: str) -> tuple[str, str, int]:
     return ("udpin" if kind == "udp" else kind), host or "0.0.0.0", port
 
 
+def guard_stream_timestamps(mav) -> None:
+    """Make a pymavlink decoder keep a stream's last timestamp when a frame's signature fails.
+
+    pymavlink (2.4.x) stores a frame's timestamp for its (link, system, component) stream
+    before it checks the signature, so one forged frame stamped near 2^48 made every later
+    genuine frame of that stream "old" and dropped it (a denial of service without the key;
+    PX4's C library checks the signature first). Here a rejected frame leaves the stream as
+    it was."""
+    check = mav.check_signature
+
+    def check_then_keep(msgbuf, src_system, src_component):
+        """pymavlink's check, undoing its timestamp update when the frame is rejected."""
+        streams = mav.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = check(msgbuf, src_system, src_component)
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    mav.check_signature = check_then_keep
+
+
 def load_signing_key(path: str | Path) -> bytes:
     """A 32-byte signing key from a file: 32 raw bytes, 64 hex digits, or any passphrase
     (hashed with SHA-256, as MAVProxy's `signing setup` does). LinkError if unreadable or empty."""
@@ -159,6 +185,7 @@ class Endpoint:
                 mav.signing.link_id = link_id
                 mav.signing.timestamp = stamp
             self._rx.signing.allow_unsigned_callback = self._allow_unsigned
+            guard_stream_timestamps(self._rx)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -219,10 +246,13 @@ class Endpoint:
                 break
             except OSError:
                 continue
+            msgs = self.parse(data)
+            if not msgs:  # junk (or badly signed) from many ports must not push real peers out
+                continue
             if addr not in self.peers and len(self.peers) >= MAX_PEERS:
                 del self.peers[min(self.peers, key=self.peers.get)]
             self.peers[addr] = now
-            for msg in self.parse(data):
+            for msg in msgs:
                 msg.src_addr = addr  # who sent it (per-sender rate limits)
                 out.append(msg)
         return out

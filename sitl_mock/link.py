@@ -64,7 +64,11 @@ class UdpLink:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         except OSError:
             pass
-        self.destination = (socket.gethostbyname(host), port) if kind == "udpout" else None
+        try:
+            self.destination = (socket.gethostbyname(host), port) if kind == "udpout" else None
+        except (OSError, ValueError) as err:  # unresolvable, or a name IDNA refuses
+            self.sock.close()
+            raise LinkError(f"cannot resolve the host of {url!r}: {err}") from None
         self.peers: dict[tuple[str, int], float] = {}
         self.tx_datagrams = 0
         self.tx_errors = 0
@@ -93,9 +97,10 @@ class UdpLink:
                 self.tx_errors += 1
 
     def receive(self, limit: int = 512) -> list[tuple[bytes, tuple[str, int]]]:
-        """Drain up to `limit` waiting datagrams; remembers each sender as a peer."""
+        """Drain up to `limit` waiting datagrams. A sender becomes a peer only once the caller
+        says one of its datagrams held a good message (`heard`): junk from many ports must not
+        push the companion out of the peers."""
         out = []
-        now = time.monotonic()
         for _ in range(limit):
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
@@ -103,11 +108,15 @@ class UdpLink:
                 break
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
                 continue
-            if addr not in self.peers and len(self.peers) >= MAX_PEERS:
-                del self.peers[min(self.peers, key=self.peers.get)]
-            self.peers[addr] = now
             out.append((data, addr))
         return out
+
+    def heard(self, addr: tuple[str, int]) -> None:
+        """A good message came from addr: send to it from now on (at most MAX_PEERS, the least
+        recently heard goes)."""
+        if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+            del self.peers[min(self.peers, key=self.peers.get)]
+        self.peers[addr] = time.monotonic()
 
     def close(self) -> None:
         """Close the socket."""
@@ -144,6 +153,29 @@ def setup_signing(mav, secret_key: bytes, *, sign_outgoing: bool) -> None:
     mav.signing.sign_outgoing = sign_outgoing
     mav.signing.link_id = 0
     mav.signing.timestamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+    _guard_stream_timestamps(mav)
+
+
+def _guard_stream_timestamps(mav) -> None:
+    """pymavlink (2.4.x) stores a frame's stream timestamp before it checks the signature: one
+    forged frame stamped near 2^48 then made every genuine frame "old" (PX4 checks the
+    signature first). A rejected frame here leaves the stream's timestamp as it was."""
+    check = mav.check_signature
+
+    def check_then_keep(msgbuf, src_system, src_component):
+        """pymavlink's check, undoing its timestamp update when the frame is rejected."""
+        streams = mav.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = check(msgbuf, src_system, src_component)
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    mav.check_signature = check_then_keep
 
 
 class Parser:

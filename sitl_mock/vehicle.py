@@ -166,8 +166,11 @@ class Vehicle:
 
     def poll(self) -> None:
         """Handle every datagram waiting on the socket."""
-        for data, _addr in self.link.receive():
-            for msg in self._parser.parse(data):
+        for data, addr in self.link.receive():
+            msgs = self._parser.parse(data)
+            if msgs:
+                self.link.heard(addr)
+            for msg in msgs:
                 self.counters["rx_msgs"] += 1
                 self.handle(msg)
 

@@ -98,3 +98,43 @@ def test_that_a_bad_url_is_a_link_error_naming_it(url):
     `lfc companion` and `lfc teacher` turn LinkError into exit 2."""
     with pytest.raises(LinkError, match=re.escape(repr(url))):
         Endpoint(url, 1, 191)
+
+
+def test_that_one_forged_frame_does_not_lock_a_signed_station_out():
+    # pymavlink stores a frame's stream timestamp before it checks the signature: one frame with a
+    # wrong key stamped near 2^48 made every later genuine command of that stream "old" (a review)
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191, signing_key=KEY)
+    try:
+        good, evil = mavlink.MAVLink(None, 255, 190), mavlink.MAVLink(None, 255, 190)
+        for mav, key in ((good, KEY), (evil, bytes(32))):
+            mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+            mav.signing.timestamp = _now_stamp()
+        evil.signing.timestamp = 2 ** 48 - 10
+        assert [m.get_type() for m in ep.parse(bytes(_command(good)))] == ["COMMAND_LONG"]
+        assert ep.parse(bytes(_command(evil))) == [] and ep.counters["rx_bad_signature"] == 1
+        assert [m.get_type() for m in ep.parse(bytes(_command(good)))] == ["COMMAND_LONG"]
+    finally:
+        ep.close()
+
+
+def test_that_junk_from_many_ports_does_not_push_a_peer_out():
+    # every datagram made its sender a peer before it was parsed: 8 junk ports evicted the real one
+    from companion.link import MAX_PEERS
+
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    junk = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_PEERS + 2)]
+    try:
+        beat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None, 255, 190))
+        real.sendto(bytes(beat), ep.local_address)
+        for s in junk:
+            s.sendto(b"\x00\x01", ep.local_address)
+        time.sleep(0.05)
+        msgs = ep.receive(0.5)
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+        assert list(ep.peers) == [("127.0.0.1", real.getsockname()[1])] and ep.counters["rx_datagrams"] == MAX_PEERS + 3
+    finally:
+        ep.close()
+        real.close()
+        for s in junk:
+            s.close()

@@ -113,3 +113,11 @@ def test_that_the_mock_reads_a_key_file_as_the_companion_does(tmp_path, blob):
     path = tmp_path / "key"
     path.write_bytes(blob)
     assert read_key_file(str(path)) == load_signing_key(path) and len(read_key_file(str(path))) == 32
+
+
+@pytest.mark.parametrize("url", ["udpout:nonexistent.invalid:14540", "udpout:256.1.1.1:1", "udpout:a..b:14540"])
+def test_that_an_unresolvable_udpout_host_exits_2(url):
+    # gethostbyname sat outside the try: a socket.gaierror traceback, exit 1 (a review)
+    res = subprocess.run([sys.executable, "-m", "sitl_mock", "--mavlink", url, "--duration", "1"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and url in res.stderr and "Traceback" not in res.stderr, res.stderr

@@ -187,3 +187,59 @@ def test_that_a_signing_vehicle_takes_signed_messages_and_unsigned_heartbeats_on
     assert counters["rx_bad_signature"] == 2
     assert [m.get_type() for m in parser.parse(bytes(command.pack(signer)))] == ["COMMAND_LONG"]
     assert [m.get_type() for m in parser.parse(bytes(heartbeat.pack(mavlink.MAVLink(None, 255, 190))))] == ["HEARTBEAT"]
+
+
+def test_that_one_forged_frame_does_not_lock_a_signed_sender_out():
+    # pymavlink stores a frame's stream timestamp before checking its signature: a frame signed
+    # with another key and stamped near 2^48 made every later genuine frame "old" (a review)
+    import collections
+
+    from sitl_mock.link import Parser, setup_signing
+    key = bytes(range(32))
+    parser = Parser(collections.Counter(), key)
+    good, evil = mavlink.MAVLink(None, 1, 191), mavlink.MAVLink(None, 1, 191)
+    setup_signing(good, key, sign_outgoing=True)
+    setup_signing(evil, bytes(32), sign_outgoing=True)
+    evil.signing.timestamp = 2 ** 48 - 10
+
+    def command(mav):
+        return bytes(mavlink.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0).pack(mav))
+
+    assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
+    assert parser.parse(command(evil)) == [] and parser.counters["rx_bad_signature"] == 1
+    assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
+    assert parser.parse(command(good)[:-1] + b"\x00") == []  # a replayed stamp with a bad signature: still no
+    assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
+
+
+def test_that_junk_from_many_ports_does_not_push_the_companion_out_of_the_peers():
+    import socket
+    import time
+
+    from sitl_mock.link import MAX_PEERS, Parser, UdpLink
+    link = UdpLink("udpin:127.0.0.1:0")
+    parser = Parser(collections_counter())
+    host, port = link.local_address
+    companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    junk = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_PEERS + 2)]
+    try:
+        companion.sendto(bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None, 1, 191))),
+                         (host, port))
+        for s in junk:
+            s.sendto(b"\x00", (host, port))
+        time.sleep(0.05)
+        for data, addr in link.receive():
+            if parser.parse(data):
+                link.heard(addr)
+        assert list(link.peers) == [("127.0.0.1", companion.getsockname()[1])]
+    finally:
+        link.close()
+        companion.close()
+        for s in junk:
+            s.close()
+
+
+def collections_counter():
+    import collections
+
+    return collections.Counter()
