@@ -169,3 +169,53 @@ def test_that_a_journal_of_a_scenario_whose_numbers_changed_is_refused(tmp_path)
     res = _lfc("companion", "--filter", "off", "--state", str(db))
     assert res.returncode == 2 and "session of another scenario 'paper'" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
+
+
+def _train_extra():
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    pytest.importorskip("matplotlib")
+
+
+@pytest.mark.parametrize("png", ["curve.txt", "curve"])
+def test_that_lfc_train_refuses_a_png_suffix_matplotlib_cannot_write_before_any_work(tmp_path, png):
+    # --png curve.txt trained, exported, then ended in matplotlib's "Format 'txt' is not supported" (exit 1)
+    _train_extra()
+    out = tmp_path / "new" / "m.onnx"
+    res = _lfc("train", "--n", "20", "--fresh", "1", "--out", str(out), "--png", str(tmp_path / "new" / png), timeout=30)
+    assert res.returncode == 2 and f"--png {tmp_path / 'new' / png}" in res.stderr and "png, " in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("png", ["{tmp}/both.png", "{tmp}/sub/../both.png", "{tmp}/link/both.png"])
+def test_that_lfc_train_refuses_out_and_png_naming_one_file(tmp_path, png):
+    # the learning curve was written over the model, exit 0
+    _train_extra()
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path)
+    res = _lfc("train", "--n", "20", "--fresh", "1", "--out", str(tmp_path / "both.png"),
+               "--png", png.format(tmp=tmp_path), "--json", timeout=30)
+    assert res.returncode == 2 and "--out and --png name the same file" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and res.stdout == "" and not (tmp_path / "both.png").exists()
+
+
+@pytest.mark.parametrize("args", [("--n", "1000000000000"), ("--fresh", "1000000000000"), ("--n", "1000001"),
+                                  ("--n", "19"), ("--fresh", "0")])
+def test_that_lfc_train_n_and_fresh_out_of_their_limits_exit_2_before_any_work(tmp_path, args):
+    # --n 1e12 ended in numpy's _ArrayMemoryError (exit 1)
+    res = _lfc("train", *args, "--out", str(tmp_path / "new" / "m.onnx"), timeout=30)
+    assert res.returncode == 2 and f"{args[0]} must be in" in res.stderr and args[1] in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "new").exists()
+    help_text = _lfc("train", "--help").stdout
+    assert "20..1,000,000" in help_text and "1..1,000,000" in help_text
+
+
+def test_that_lfc_train_leaves_no_folder_it_made_when_a_later_check_fails(tmp_path):
+    # the --out check made new/deeper/ and left it behind when --png was refused
+    _train_extra()
+    (tmp_path / "file").write_text("not a folder")
+    res = _lfc("train", "--n", "20", "--fresh", "1", "--out", str(tmp_path / "new" / "deeper" / "m.onnx"),
+               "--png", str(tmp_path / "file" / "c.png"), timeout=30)
+    assert res.returncode == 2 and "cannot write --png" in res.stderr, res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]

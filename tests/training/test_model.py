@@ -159,6 +159,33 @@ def test_that_lfc_train_prints_json_last(tmp_path: Path) -> None:
     assert out.exists() and (tmp_path / "c.png").stat().st_size > 1000
 
 
+def _strict_loads(line: str):
+    def refuse(constant: str):
+        raise ValueError(f"not strict JSON: {constant}")
+    return json.loads(line, parse_constant=refuse)
+
+
+def test_that_lfc_train_json_is_strict_with_null_for_a_metric_that_is_not_a_number(tmp_path: Path) -> None:
+    # with --fresh 1 the fresh split's R and "not meant" precision are undefined: they were printed as NaN
+    proc = subprocess.run([sys.executable, "-m", "lfc.main", "train", "--n", "20", "--fresh", "1", "--out",
+                           str(tmp_path / "m.onnx"), "--png", str(tmp_path / "c.png"), "--json"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    result = _strict_loads(proc.stdout.strip().splitlines()[-1])
+    assert result["fresh"]["n"] == 1 and result["fresh"]["r"] is None
+    assert "nan" in proc.stdout.splitlines()[4]  # the table still says nan for the fresh split
+
+
+def test_that_strict_json_turns_every_non_finite_number_into_null() -> None:
+    from training.cli import strict_json
+
+    obj = {"a": float("nan"), "b": [float("inf"), -np.inf, np.float32("nan"), 1.5, np.float64(2.0)],
+           "c": {"d": (float("-inf"), 3)}, "e": None, "f": "nan", "g": True}
+    line = json.dumps(strict_json(obj), allow_nan=False)
+    assert _strict_loads(line) == {"a": None, "b": [None, None, None, 1.5, 2.0], "c": {"d": [None, 3]},
+                                   "e": None, "f": "nan", "g": True}
+
+
 def test_that_lfc_train_without_torch_says_what_to_install(tmp_path: Path) -> None:
     (tmp_path / "sitecustomize.py").write_text("import sys\nsys.modules['torch'] = None\n")
     proc = subprocess.run([sys.executable, "-m", "lfc.main", "train", "--json"], cwd=REPO, capture_output=True,
