@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 from companion import protocol as pr
 from companion.keys import Key
-from lfc.station import CompanionView
+from lfc.station import CompanionView, theta_index
 
 RENDER_S = 0.1  # redraw at most this often (wall)
 ESC_TIMEOUT_S = 0.1  # a lone ESC (not the start of an arrow key) is dropped after this long
@@ -241,7 +241,7 @@ class GcsView:
         elif kind == "COMMAND_ACK" and msg.target_system == pr.GCS_SYS_ID:
             self._on_ack(msg)
         elif kind == "STATUSTEXT" and comp == pr.COMPANION_COMP_ID:
-            self.texts.append(_text(msg.text))
+            self.texts.append(printable(_text(msg.text)))
             self.changed = True
 
     def _on_value(self, name: str, value: float) -> None:
@@ -313,7 +313,8 @@ class GcsView:
     # --- output ---------------------------------------------------------------------
     def render(self, wall_s: float, vehicle_now_s: float = math.nan, width: int = 100,
                height: int = 40) -> list[str]:
-        """The screen as lines (no escape codes), each cut to width, at most height lines."""
+        """The screen as lines (no escape codes: a character that is not printable shows as "?"),
+        each cut to width, at most height lines."""
         def age(t):
             return "never" if not math.isfinite(t) else f"{wall_s - t:.1f} s ago"
 
@@ -324,7 +325,7 @@ class GcsView:
         flying = f"  t={press_time_s(vehicle_now_s, c.fl_t0_s, c.fl_dur_s):.2f} s / {c.fl_dur_s:.2f} s" \
             if c.state == pr.State.FLYING and math.isfinite(c.fl_t0_s) else ""
         lines.append(f"state: {state}   flight {c.flight}{flying}")
-        th = ", ".join(f"{c.theta[k]:.3f}" for k in sorted(c.theta, key=lambda k: int(k[5:] or 0))) or "?"
+        th = ", ".join(f"{c.theta[k]:.3f}" for k in sorted(c.theta, key=_theta_order)) or "?"
         vol = "?" if not math.isfinite(c.volume) else f"{c.volume:.4g}"
         lines.append(f"theta [{th}]   volume {vol}   cuts {c.cuts}   drops {self.drops}")
         lines.append("keys: Up/Down climb/descend  W/S fwd/back  A/D left/right | s/Enter start  u undo  "
@@ -341,13 +342,24 @@ class GcsView:
         lines.extend(f"  {t}" for t in self.texts)
         if self.notice:
             lines.append(self.notice)
-        return [line[:width] for line in lines[:height]]
+        return [printable(line)[:width] for line in lines[:height]]
+
+
+def printable(text: str) -> str:
+    """text with every character that is not printable (ESC and the other C0/C1 controls, CR, LF,
+    BEL, format characters) replaced by "?": a sender's text cannot move the cursor or clear the screen."""
+    return "".join(ch if ch.isprintable() else "?" for ch in text)
 
 
 def _text(value) -> str:
     if isinstance(value, bytes):
         value = value.decode("ascii", "replace")
     return str(value).split("\x00")[0]
+
+
+def _theta_order(name) -> tuple:
+    i = theta_index(name)
+    return (i is None, -1 if i is None else i, str(name))
 
 
 def _px4_mode(custom_mode: int) -> str:
@@ -396,11 +408,15 @@ class Gcs:
                 stamp = getattr(msg, "time_boot_ms", None)
                 if isinstance(stamp, int):
                     self.clock.update(stamp, wall_s)
+            if msg.get_type() == "COMMAND_ACK" and not self.station.trusted_ack(msg):
+                continue  # not the companion's (or unsigned with signing on): not shown either
             self.view.on_message(msg, wall_s)
         self.station.positions.clear()
         self.station.texts.clear()
+        answered = {seq for seq, _ in self.station.answered}
+        self.station.answered.clear()
         for seq in before - set(self.station.pending):
-            if seq not in self.station.acks:
+            if seq not in answered:
                 self.view.on_press_given_up(seq)
         for seq, p in self.station.pending.items():
             self.view.on_press_resent(seq, p.tries)

@@ -2,10 +2,18 @@
 `lfc teacher` and `lfc gcs`: one MAVLink endpoint as system 255, a 1 Hz GCS heartbeat,
 the companion's published state, presses sent with sequence numbers and resent until
 acknowledged.
+
+What a sender can make the station keep is bounded: the newest MAX_TEXTS STATUSTEXT lines, the
+newest MAX_ACKS COMMAND_ACKs. An ACK resolves a press only if it answers a sequence number this
+station sent and still has pending, and comes from the companion (1/191) — with signing on, signed:
+the endpoint takes unsigned messages (`accept_unsigned`) because the companion forwards the
+vehicle's telemetry unchanged, and the vehicle does not sign for the station's key.
 """
 from __future__ import annotations
 
+import collections
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -14,6 +22,21 @@ from companion.link import Endpoint, mavlink
 
 RESEND_S = 0.25  # resend an unacknowledged press after this long (wall)
 MAX_TRIES = 8
+COMPANION_SYS_ID = 1  # the vehicle's system (companion.vehicle.VEHICLE_SYS_ID; not imported: it pulls in scipy)
+MAX_THETA = 64  # theta0 .. theta63: a NAMED_VALUE_FLOAT "theta<i>" beyond is not the companion's
+MAX_TEXTS = 256  # STATUSTEXT lines kept (the newest)
+MAX_ACKS = 1024  # COMMAND_ACKs kept (the newest), and ACKs of this station's presses between drains
+MAX_CONTROL_ACKS = 64
+_THETA_NAME = re.compile(r"theta(0|[1-9][0-9]*)")
+
+
+def theta_index(name) -> int | None:
+    """i of a NAMED_VALUE_FLOAT name "theta<i>" (decimal, no leading zero, i < MAX_THETA); None
+    for any other name."""
+    m = _THETA_NAME.fullmatch(name) if isinstance(name, str) else None
+    if m is None or len(m.group(1)) > 3 or int(m.group(1)) >= MAX_THETA:
+        return None
+    return int(m.group(1))
 
 
 @dataclass
@@ -40,7 +63,7 @@ class CompanionView:
 
     def update(self, name: str, value: float) -> bool:
         """Take one NAMED_VALUE_FLOAT of the companion; True if it changed the view."""
-        if not math.isfinite(value):
+        if not isinstance(name, str) or not math.isfinite(value):
             return False
         before = (self.state, self.flight, self.fl_t0_s, self.fl_dur_s, self.volume, self.cuts, dict(self.theta))
         if name == "state":
@@ -51,7 +74,7 @@ class CompanionView:
             self.fl_t0_s = float(value)
         elif name == "fl_dur":
             self.fl_dur_s = float(value)
-        elif name.startswith("theta"):
+        elif theta_index(name) is not None:
             self.theta[name] = float(value)
         elif name == "volume":
             self.volume = float(value)
@@ -69,14 +92,20 @@ class Station:
     def __init__(self, url: str, signing_key: bytes | None = None, seq_base: int | None = None) -> None:
         self.ep = Endpoint(url, pr.GCS_SYS_ID, mavlink.MAV_COMP_ID_MISSIONPLANNER, name="station",
                            signing_key=signing_key, link_id=1, accept_unsigned=True)
+        self.signing = signing_key is not None
         self.view = CompanionView()
         self.seq = seq_base if seq_base is not None else 1 + int(time.time() * 10) % (pr.MAX_SEQ // 2)
         self.pending: dict[int, Pending] = {}
-        self.acks: dict[int, object] = {}  # seq -> last COMMAND_ACK for USER_1
-        self.control_acks: list = []
-        self.texts: list[str] = []
+        # seq -> the last trusted COMMAND_ACK for USER_1 (any station's press: the companion sends
+        # its ACKs to every station), the newest MAX_ACKS
+        self.acks: collections.OrderedDict[int, object] = collections.OrderedDict()
+        # (seq, COMMAND_ACK) of this station's presses resolved since the last drain (the user drains)
+        self.answered: collections.deque = collections.deque(maxlen=MAX_ACKS)
+        self.control_acks: collections.deque = collections.deque(maxlen=MAX_CONTROL_ACKS)
+        self.texts: list[str] = []  # STATUSTEXT lines, the newest MAX_TEXTS
         self.positions: list = []  # LOCAL_POSITION_NED messages since the last drain
         self.sent = self.acked = self.denied = self.given_up = 0
+        self.acks_ignored = 0  # ACKs not from the companion (or unsigned with signing), or for no pending press
         self._last_hb = -math.inf
 
     def heartbeat(self) -> None:
@@ -103,6 +132,8 @@ class Station:
             elif kind == "COMMAND_ACK" and msg.target_system == pr.GCS_SYS_ID:
                 self._on_ack(msg)
             elif kind == "STATUSTEXT":
+                if len(self.texts) >= MAX_TEXTS:
+                    del self.texts[:len(self.texts) - MAX_TEXTS + 1]
                 self.texts.append(msg.text)
             elif kind == "LOCAL_POSITION_NED":
                 self.positions.append(msg)
@@ -120,18 +151,36 @@ class Station:
     def _on_value(self, name: str, value: float) -> None:
         self.view.update(name, value)
 
+    def trusted_ack(self, msg) -> bool:
+        """Whether a COMMAND_ACK is the companion's: from 1/191 and, when this station signs, signed
+        with its key (the endpoint also lets unsigned messages through, for the vehicle's telemetry)."""
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (COMPANION_SYS_ID, pr.COMPANION_COMP_ID):
+            return False
+        return not self.signing or bool(getattr(msg, "_signed", False))
+
     def _on_ack(self, msg) -> None:
-        if msg.command == pr.MAV_CMD_USER_1:
-            seq = int(msg.result_param2)
-            if seq in self.pending:
-                del self.pending[seq]
-                if msg.result == pr.ACCEPTED:
-                    self.acked += 1
-                else:
-                    self.denied += 1
-            self.acks[seq] = msg
-        elif msg.command == pr.MAV_CMD_USER_2:
+        if msg.command not in (pr.MAV_CMD_USER_1, pr.MAV_CMD_USER_2):
+            return
+        if not self.trusted_ack(msg):
+            self.acks_ignored += 1
+            return
+        if msg.command == pr.MAV_CMD_USER_2:
             self.control_acks.append(msg)
+            return
+        seq = int(msg.result_param2)
+        self.acks[seq] = msg
+        self.acks.move_to_end(seq)
+        while len(self.acks) > MAX_ACKS:
+            self.acks.popitem(last=False)
+        if seq not in self.pending:  # not this station's, or already answered / given up
+            self.acks_ignored += 1
+            return
+        del self.pending[seq]
+        self.answered.append((seq, msg))
+        if msg.result == pr.ACCEPTED:
+            self.acked += 1
+        else:
+            self.denied += 1
 
     def press(self, key: int, t_s: float = math.nan, flight: int = 0) -> int:
         """Send a key press (resent until acknowledged); returns its sequence number."""

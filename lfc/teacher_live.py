@@ -68,6 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     per_flight: dict[int, int] = {}
     rc = 1
 
+    acked_seqs: set[int] = set()  # this station's presses the companion accepted
+
+    def poll():
+        station.poll(0.02)
+        acked_seqs.update(seq for seq, ack in station.answered if ack.result == pr.ACCEPTED)
+        station.answered.clear()
+        station.texts.clear()  # not shown here
+
     def send(presses, k):
         for p in presses:
             station.press(int(p.key), p.t_s, k)
@@ -75,14 +83,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         while time.monotonic() < deadline:
-            station.poll(0.02)
+            poll()
             now = time.monotonic()
             if view.state == pr.State.DONE:
                 rc = 0
                 # let the last acknowledgements arrive
                 t_end = now + 0.5
                 while time.monotonic() < t_end and station.pending:
-                    station.poll(0.02)
+                    poll()
                 break
             if view.state == pr.State.IDLE and not args.no_start and now - view.heard_wall < 2.0 \
                     and now - last_start > 1.0:
@@ -119,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         station.close()
     summary = {"done": rc == 0, "flights_seen": flight_k, "presses_sent": station.sent, "acked": station.acked,
                "denied": station.denied, "unacknowledged": station.given_up + len(station.pending),
-               "acked_seqs": sorted(seq for seq, a in station.acks.items() if a.result == pr.ACCEPTED),
+               "acked_seqs": sorted(acked_seqs),
                "presses_per_flight": per_flight}
     print(json.dumps(summary) if args.json else
           f"lfc teacher: {station.sent} presses sent, {station.acked} acknowledged, {station.denied} denied, "

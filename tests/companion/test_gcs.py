@@ -125,3 +125,24 @@ def test_that_gcs_without_a_terminal_exits_2_with_a_clear_message():
                        stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "not a terminal" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_that_the_view_takes_theta_only_with_a_decimal_index_and_renders_whatever_it_holds():
+    view = GcsView()
+    for name in ("theta1", "theta0", "thetaX", "theta1.5", "theta", "theta01", "theta-1", "theta99999"):
+        view.on_message(_from_companion(named_value_float(0, name, 2.0 if name == "theta1" else 1.0)), 0.0)
+    assert view.companion.theta == {"theta0": 1.0, "theta1": 2.0}
+    assert "theta [1.000, 2.000]" in "\n".join(view.render(0.0))
+    view.companion.theta["thetaX"] = 3.0  # however it got there, the screen is drawn
+    assert "theta [1.000, 2.000, 3.000]" in "\n".join(view.render(0.0))
+
+
+def test_that_control_characters_of_a_statustext_show_as_question_marks():
+    view = GcsView()
+    view.on_message(_from_companion(mavlink.MAVLink_statustext_message(
+        6, b"\x1b]0;owned\x07\x1b[2J\x1b[31mRED\r\n")), 0.0)
+    assert list(view.texts) == ["?]0;owned??[2J?[31mRED??"]
+    view.say("notice \x9b2J\u202e")  # C1 CSI, a bidi override
+    lines = view.render(0.0, width=200)
+    assert "  ?]0;owned??[2J?[31mRED??" in lines and "notice ?2J?" in lines
+    assert all(line.isprintable() for line in lines)
