@@ -7,7 +7,10 @@ What a sender can make the station keep is bounded: the newest MAX_TEXTS STATUST
 newest MAX_ACKS COMMAND_ACKs. An ACK resolves a press only if it answers a sequence number this
 station sent and still has pending, and comes from the companion (1/191) — with signing on, signed:
 the endpoint takes unsigned messages (`accept_unsigned`) because the companion forwards the
-vehicle's telemetry unchanged, and the vehicle does not sign for the station's key.
+vehicle's telemetry unchanged, and the vehicle does not sign for the station's key. The
+companion itself signs everything it sends, so with signing on an unsigned message from
+component 191 (a value, a text, a heartbeat posing as the companion) is dropped and counted
+(`companion_unsigned`).
 """
 from __future__ import annotations
 
@@ -105,6 +108,7 @@ class Station:
         self.texts: list[str] = []  # STATUSTEXT lines, the newest MAX_TEXTS
         self.positions: list = []  # LOCAL_POSITION_NED messages since the last drain
         self.sent = self.acked = self.denied = self.given_up = 0
+        self.companion_unsigned = 0  # messages posing as the companion, unsigned while this station signs
         self.acks_ignored = 0  # ACKs not from the companion (or unsigned with signing), or for no pending press
         self._last_hb = -math.inf
 
@@ -123,6 +127,9 @@ class Station:
         for msg in msgs:
             kind = msg.get_type()
             src_comp = msg.get_srcComponent()
+            if self.signing and src_comp == pr.COMPANION_COMP_ID and not getattr(msg, "_signed", False):
+                self.companion_unsigned += 1  # the companion signs all it sends: this one is not its
+                continue
             if src_comp == pr.COMPANION_COMP_ID:
                 self.view.heard_wall = now
             elif src_comp == 1:

@@ -84,11 +84,28 @@ def test_that_a_signing_station_takes_only_a_signed_ack_and_still_shows_unsigned
     vehicle.send(mavlink.MAVLink_local_position_ned_message(1234, 1.0, 2.0, -3.0, 0, 0, 0))  # unsigned telemetry
     assert _poll_until(st, lambda: st.positions)
     _settle(st)
-    assert seq in st.pending and st.acked == 0 and st.acks_ignored == 2 and not st.control_acks
+    assert seq in st.pending and st.acked == 0 and st.companion_unsigned == 2 and not st.control_acks
     assert st.positions[0].time_boot_ms == 1234
     companion.send(_ack(seq))
     assert _poll_until(st, lambda: seq not in st.pending)
     assert st.acked == 1 and st.acks[seq].get_signed()
+
+
+@pytest.mark.parametrize("station_and_peer", [KEY], indirect=True, ids=["signing"])
+def test_that_a_signing_station_believes_only_signed_companion_values_and_texts(station_and_peer):
+    # the companion signs everything it sends on the station link: an unsigned "1/191" value or
+    # text is someone else's (a review); the vehicle's forwarded STATUSTEXT (1/1) stays unsigned
+    st, open_peer = station_and_peer
+    forger, companion, vehicle = open_peer(), open_peer(peer_key=KEY), open_peer(VEHICLE_SYS_ID, 1)
+    forger.send(mavlink.MAVLink_named_value_float_message(0, b"theta0", 7.0))
+    forger.send(statustext(4, "lfc: fake state"))
+    vehicle.send(statustext(6, "PX4: armed"))
+    assert _poll_until(st, lambda: st.texts)
+    _settle(st)
+    assert st.companion_unsigned == 2 and st.texts == ["PX4: armed"] and not st.view.theta
+    companion.send(mavlink.MAVLink_named_value_float_message(0, b"theta0", 0.25))
+    assert _poll_until(st, lambda: st.view.theta)
+    assert st.view.theta == {"theta0": 0.25}
 
 
 def test_that_gcs_shows_no_forged_ack_and_keeps_resending_the_press(station_and_peer):
