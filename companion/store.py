@@ -67,14 +67,19 @@ class StoreError(RuntimeError):
     """The journal cannot be opened or written (the message names the file)."""
 
 
+def _table_columns(db: sqlite3.Connection) -> dict[str, set[str]]:
+    """Each table of a database (SQLite's own aside) and its column names; reads only."""
+    names = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                      "AND name NOT LIKE 'sqlite_%'")]
+    return {t: {r[1] for r in db.execute(f"PRAGMA table_info({t})")} for t in names}
+
+
 def _schema_columns() -> dict[str, set[str]]:
     """Each table of _SCHEMA and its column names (made in memory, so the schema is said once)."""
     db = sqlite3.connect(":memory:")
     try:
         db.executescript(_SCHEMA)
-        names = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
-                                          "AND name NOT LIKE 'sqlite_%'")]
-        return {t: {r[1] for r in db.execute(f"PRAGMA table_info({t})")} for t in names}
+        return _table_columns(db)
     finally:
         db.close()
 
@@ -165,33 +170,29 @@ class Store:
         a new journal); StoreError where the file has tables but is not an lfc journal: no
         schema_version, a version this companion does not read, or one of our tables with
         other columns than that version has."""
-        tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
-                                                "AND name NOT LIKE 'sqlite_%'")}
+        tables = _table_columns(self.db)
         if not tables:
             return None
         if "schema_version" not in tables:
             raise StoreError(f"state file {self.path} is not an lfc journal (no schema_version table; "
                              f"it has {', '.join(sorted(tables))})")
-        if self._columns("schema_version") != _COLUMNS[SCHEMA_VERSION]["schema_version"]:
+        if tables["schema_version"] != _COLUMNS[SCHEMA_VERSION]["schema_version"]:
             raise StoreError(f"state file {self.path} is not an lfc journal (its schema_version table has "
-                             f"columns {', '.join(sorted(self._columns('schema_version')))})")
+                             f"columns {', '.join(sorted(tables['schema_version']))})")
         row = self.db.execute("SELECT version FROM schema_version").fetchone()
         version = None if row is None else row[0]
         if version is not None and version not in _COLUMNS:
             raise StoreError(f"state file {self.path}: schema version {version!r}, this companion "
                              f"reads version {SCHEMA_VERSION}")
         expected = _COLUMNS[SCHEMA_VERSION if version is None else version]
-        for table in sorted(tables & expected.keys()):  # a table not there yet is created
-            have = self._columns(table)
+        for table in sorted(tables.keys() & expected.keys()):  # a table not there yet is created
+            have = tables[table]
             if have != expected[table]:
                 missing, extra = sorted(expected[table] - have), sorted(have - expected[table])
                 why = "; ".join(([f"no column {', '.join(missing)}"] if missing else [])
                                 + ([f"unknown column {', '.join(extra)}"] if extra else []))
                 raise StoreError(f"state file {self.path} is not an lfc journal (table {table}: {why})")
         return version
-
-    def _columns(self, table: str) -> set[str]:
-        return {r[1] for r in self.db.execute(f"PRAGMA table_info({table})")}
 
     def _migrate_from_1(self) -> None:
         """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight."""

@@ -408,8 +408,6 @@ class Gcs:
                 stamp = getattr(msg, "time_boot_ms", None)
                 if isinstance(stamp, int):
                     self.clock.update(stamp, wall_s)
-            if msg.get_type() == "COMMAND_ACK" and not self.station.trusted_ack(msg):
-                continue  # not the companion's (or unsigned with signing on): not shown either
             self.view.on_message(msg, wall_s)
         self.station.positions.clear()
         self.station.texts.clear()

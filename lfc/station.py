@@ -120,16 +120,19 @@ class Station:
                                                            0, 0, mavlink.MAV_STATE_ACTIVE, 3))
 
     def poll(self, timeout_s: float = 0.02) -> list:
-        """Receive, update the view, resend what is due; returns the messages."""
+        """Receive, update the view, resend what is due; returns the messages taken (not those posing
+        as the companion unsigned while this station signs, nor COMMAND_ACKs not `trusted_ack`)."""
         self.heartbeat()
-        msgs = self.ep.receive(timeout_s)
+        taken = []
         now = time.monotonic()
-        for msg in msgs:
+        for msg in self.ep.receive(timeout_s):
             kind = msg.get_type()
             src_comp = msg.get_srcComponent()
             if self.signing and src_comp == pr.COMPANION_COMP_ID and not getattr(msg, "_signed", False):
                 self.companion_unsigned += 1  # the companion signs all it sends: this one is not its
                 continue
+            if kind != "COMMAND_ACK" or self.trusted_ack(msg):
+                taken.append(msg)
             if src_comp == pr.COMPANION_COMP_ID:
                 self.view.heard_wall = now
             elif src_comp == 1:
@@ -153,7 +156,7 @@ class Station:
                 self.ep.send(p.msg)
                 p.tries += 1
                 p.sent_wall = now
-        return msgs
+        return taken
 
     def _on_value(self, name: str, value: float) -> None:
         self.view.update(name, value)

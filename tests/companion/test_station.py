@@ -108,6 +108,22 @@ def test_that_a_signing_station_believes_only_signed_companion_values_and_texts(
     assert st.view.theta == {"theta0": 0.25}
 
 
+@pytest.mark.parametrize("station_and_peer", [KEY], indirect=True, ids=["signing"])
+def test_that_gcs_on_a_signing_station_shows_no_unsigned_companion_text(station_and_peer):
+    # lfc gcs reads the messages Station.poll returns: those the station drops must not reach its view
+    st, open_peer = station_and_peer
+    gcs = Gcs(st, "test")
+    forger, vehicle = open_peer(), open_peer(VEHICLE_SYS_ID, 1)
+    forger.send(statustext(4, "lfc: fake state"))
+    vehicle.send(mavlink.MAVLink_local_position_ned_message(1234, 1.0, 2.0, -3.0, 0, 0, 0))
+    deadline = time.monotonic() + 2.0
+    while st.companion_unsigned == 0 and time.monotonic() < deadline:
+        gcs.poll(time.monotonic())
+        time.sleep(0.01)
+    gcs.poll(time.monotonic())
+    assert st.companion_unsigned == 1 and not any("fake" in t for t in gcs.view.texts)
+
+
 def test_that_gcs_shows_no_forged_ack_and_keeps_resending_the_press(station_and_peer):
     st, open_peer = station_and_peer
     gcs = Gcs(st, "test")
