@@ -168,33 +168,53 @@ class SimulatedOperator:
 DEFAULT_THETA_STAR = {"4d": (0.0, 0.0, 0.03, 0.25), "7d": (0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.25)}
 
 
+EQ6_MIN_GAP_STEPS = 5  # the eq6 teacher's corrections in one flight are at least this many plan steps apart
+
+
 def eq6_correction(planner, plan, theta_star: np.ndarray) -> tuple[int, Key]:
     """The correction an operator who knows theta* gives at `plan` (eq. 6): the step t and key a
     maximising <a, -grad_{u_t} J(theta*)>, J's gradient taken along the plan as the cuts take it."""
+    return eq6_corrections(planner, plan, theta_star, 1)[0]
+
+
+def eq6_corrections(planner, plan, theta_star: np.ndarray, count: int) -> list[tuple[int, Key]]:
+    """Up to `count` eq. 6 corrections at `plan`, in step order: the best key of each step, for the
+    steps of the highest scores <a, -grad_{u_t} J(theta*)> that are at least EQ6_MIN_GAP_STEPS apart
+    and positive (a descent direction of J(theta*)); the first is always `eq6_correction`'s."""
     g_mat, g_vec = planner.control_gradient(plan)
     keys = list(Key)
     score = (-(g_mat @ np.asarray(theta_star, dtype=float)) - g_vec) @ np.array([k.direction for k in keys]).T
-    t, k = np.unravel_index(int(np.argmax(score)), score.shape)  # score: (T+1, 6)
-    return int(t), keys[k]
+    best_key, best = score.argmax(axis=1), score.max(axis=1)  # score: (T+1, 6)
+    chosen: list[int] = []
+    for t in np.argsort(-best, kind="stable"):
+        if len(chosen) == count or (chosen and best[t] <= 0):
+            break
+        if all(abs(int(t) - c) >= EQ6_MIN_GAP_STEPS for c in chosen):
+            chosen.append(int(t))
+    return [(t, keys[int(best_key[t])]) for t in sorted(chosen)]
 
 
 class Eq6Operator:
     """A teacher for researchers, not a model of a person: it knows theta* and the plan about to
-    be flown, and makes the one correction of eq. 6 per flight, on time and without slips. What
-    the learner needs with it is the learner's own speed; what a person (SimulatedOperator)
-    needs beyond that is the teaching's. Same streaming interface as SimulatedOperator."""
+    be flown, and makes `presses` corrections of eq. 6 per flight (`eq6_corrections`; one by
+    default), on time and without slips. What the learner needs with it is the learner's own
+    speed; what a person (SimulatedOperator) needs beyond that is the teaching's. Same streaming
+    interface as SimulatedOperator."""
 
-    def __init__(self, session, theta_star):
+    def __init__(self, session, theta_star, presses: int = 1):
+        if not (isinstance(presses, int) and presses >= 1):
+            raise ValueError(f"the eq6 teacher makes at least one correction per flight, not {presses!r}")
         self.session = session
         self.theta_star = session.family.check_theta(theta_star)
+        self.presses = presses
         self.intended_log: list[tuple[Key, float, str]] = []
         self._pending: list[Press] = []
 
     def start_flight(self) -> None:
-        step, key = eq6_correction(self.session.planner, self.session.plan, self.theta_star)
-        t_s = step * self.session.scenario.dt_s
-        self.intended_log = [(key, t_s, "eq. 6")]
-        self._pending = [Press(key, t_s, True)]
+        dt_s = self.session.scenario.dt_s
+        chosen = eq6_corrections(self.session.planner, self.session.plan, self.theta_star, self.presses)
+        self.intended_log = [(key, step * dt_s, "eq. 6") for step, key in chosen]
+        self._pending = [Press(key, t_s, True) for key, t_s, _ in self.intended_log]
 
     def observe(self, sample: TrajectorySample) -> list[Press]:
         due, self._pending = _take_due(self._pending, sample.t_s)

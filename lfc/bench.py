@@ -56,7 +56,7 @@ def _stats(values: list[float]) -> dict:
             "max": round(max(values), 3)}
 
 
-def eq6_corrections(session, theta_star):
+def bench_corrections(session, theta_star):
     """The synthetic operator's correction at the current plan (eq. 6 with theta*)."""
     from companion.session import Correction
     from companion.teacher import eq6_correction
@@ -77,7 +77,7 @@ def bench_core(cost: str, iterations: int, repeats: int) -> dict:
     for _ in range(repeats):
         session = TeachingSession(scenario, cost)
         for _ in range(iterations):
-            corrections = eq6_corrections(session, DEFAULT_THETA_STAR[cost])
+            corrections = bench_corrections(session, DEFAULT_THETA_STAR[cost])
             outcomes, timing = session.update(corrections)
             applied += sum(o.accepted for o in outcomes)
             rejected += sum(not o.accepted for o in outcomes)

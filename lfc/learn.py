@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", choices=("sim", "eq6"), default="sim")
     p.add_argument("--theta-star", type=_weights, default=None, metavar="W,W,...",
                    help="the eq6 teacher's weights (default: the family's entry in DEFAULT_THETA_STAR)")
+    p.add_argument("--eq6-presses", type=_eq6_presses, default=None, metavar="N",
+                   help="the eq6 teacher's corrections per flight (1 to 10, default 1)")
     p.add_argument("--slip-rate", type=_probability, default=0.2, help="operator error rate (0 = no slips)")
     p.add_argument("--filter", choices=("on", "off"), default="on", help="correction filter (models/filter.onnx)")
     p.add_argument("--filter-model", default=None, help="path of the ONNX filter (default models/filter.onnx)")
@@ -59,6 +61,13 @@ def _weights(text: str) -> tuple[float, ...]:
     return values
 
 
+def _eq6_presses(text: str) -> int:
+    v = _int_at_least(text, 1)
+    if v > 10:
+        raise argparse.ArgumentTypeError(f"must be at most 10: {text!r}")
+    return v
+
+
 def _int_at_least(text: str, low: int) -> int:
     try:
         v = int(text)
@@ -80,7 +89,7 @@ def _positive_int(text: str) -> int:
 
 def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filter_on: bool = True,
         seed: int = 0, max_flights: int = 20, combine_cuts: bool = False, filter_model: str | None = None,
-        teacher: str = "sim", theta_star=None):
+        teacher: str = "sim", theta_star=None, eq6_presses: int = 1):
     """Run one offline session; returns (summary dict, flight records)."""
     from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, PassThroughFilter
     from companion.scenario import load_scenario
@@ -93,7 +102,7 @@ def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filte
                          else PassThroughFilter())
     session = TeachingSession(scn, cost, combine_cuts=combine_cuts)
     if teacher == "eq6":
-        operator = Eq6Operator(session, DEFAULT_THETA_STAR[cost] if theta_star is None else theta_star)
+        operator = Eq6Operator(session, DEFAULT_THETA_STAR[cost] if theta_star is None else theta_star, eq6_presses)
     else:
         operator = SimulatedOperator(scn, model=OperatorModel(slip_rate=slip_rate), seed=seed)
     records = fly_offline(session, operator, correction_filter, max_flights)
@@ -124,6 +133,7 @@ def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filte
     }
     if teacher == "eq6":
         summary["theta_star"] = operator.theta_star.tolist()
+        summary["eq6_presses"] = operator.presses
     return summary, records
 
 
@@ -144,6 +154,8 @@ def format_table(records) -> str:
 def main(argv: list[str]) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.eq6_presses is not None and args.teacher != "eq6":
+        parser.error("--eq6-presses is the eq6 teacher's: add --teacher eq6")
     if args.theta_star is not None:
         from companion.cost import cost_family
 
@@ -157,7 +169,8 @@ def main(argv: list[str]) -> int:
     from companion.scenario import ScenarioError
     try:
         summary, records = run(args.scenario, args.cost, args.slip_rate, args.filter == "on", args.seed,
-                               args.max_flights, args.combine_cuts, args.filter_model, args.teacher, args.theta_star)
+                               args.max_flights, args.combine_cuts, args.filter_model, args.teacher, args.theta_star,
+                               args.eq6_presses or 1)
     except (ScenarioError, FilterError) as err:
         print(f"lfc learn: {err}", file=sys.stderr)
         return 2

@@ -42,7 +42,11 @@ def test_that_an_unknown_subcommand_exits_2():
                                   ("--max-flights", "0"), ("--no-such-option",),
                                   ("--teacher", "eq6", "--theta-star", "0,0,0.03"),
                                   ("--teacher", "eq6", "--theta-star", "0,0,nan,0.25"),
-                                  ("--theta-star", "0,0,0.03,0.25")])
+                                  ("--theta-star", "0,0,0.03,0.25"),
+                                  ("--teacher", "eq6", "--eq6-presses", "0"),
+                                  ("--teacher", "eq6", "--eq6-presses", "11"),
+                                  ("--teacher", "eq6", "--eq6-presses", "two"),
+                                  ("--eq6-presses", "2")])
 def test_that_bad_learn_arguments_exit_2(args):
     res = _lfc("learn", *args)
     assert res.returncode == 2 and "usage" in res.stderr

@@ -162,20 +162,53 @@ def test_that_a_climb_press_at_the_end_of_a_flight_bounds_only_the_effort_weight
     assert learner.add_cut(mid).accepted
 
 
-@pytest.mark.parametrize("cost, flights", [("4d", 6), ("7d", 3)])
-def test_that_the_eq6_teacher_keeps_theta_star_inside_every_cut_of_the_offline_loop(cost, flights):
-    """lfc learn --teacher eq6: its presses go through the same loop (samples, filter, cuts) as a
-    person's, and each flight's one correction is eq. 6's, so theta* satisfies every cut made."""
+@pytest.mark.parametrize("cost, flights, per_flight", [("4d", 6, 1), ("7d", 3, 1), ("4d", 4, 3), ("7d", 3, 3)])
+def test_that_the_eq6_teacher_keeps_theta_star_inside_every_cut_of_the_offline_loop(cost, flights, per_flight):
+    """lfc learn --teacher eq6 [--eq6-presses N]: its presses go through the same loop (samples,
+    filter, cuts) as a person's, and each of a flight's corrections is eq. 6's (a descent direction
+    of J(theta*) at the plan flown), so theta* satisfies every cut made."""
     from companion.filter import PassThroughFilter
     from companion.session import TeachingSession, fly_offline
-    from companion.teacher import DEFAULT_THETA_STAR, Eq6Operator
+    from companion.teacher import DEFAULT_THETA_STAR, EQ6_MIN_GAP_STEPS, Eq6Operator
 
     session = TeachingSession(load_scenario("paper"), cost, cut_through_theta=False)
     theta_star = np.array(DEFAULT_THETA_STAR[cost])
-    records = fly_offline(session, Eq6Operator(session, theta_star), PassThroughFilter(), flights)
-    presses = [p for r in records for p in r.presses]
-    assert len(presses) == len(records) - 1 and all(p.meant for p in presses)  # one per flight taught
-    assert session.learner.cuts and all(c.contains(theta_star, tol=1e-9) for c in session.learner.cuts)
+    records = fly_offline(session, Eq6Operator(session, theta_star, per_flight), PassThroughFilter(), flights)
+    taught = records[:-1]
+    assert all(p.meant for r in taught for p in r.presses)
+    if per_flight == 1:
+        assert [len(r.presses) for r in taught] == [1] * len(taught)
+    else:  # several a flight (this scenario's plans have more than one descent step), steps apart
+        assert any(len(r.presses) > 1 for r in taught) and all(1 <= len(r.presses) <= per_flight for r in taught)
+        for r in taught:
+            steps = [session.step_of(p.t_s) for p in r.presses]
+            assert steps == sorted(steps) and np.all(np.diff(steps) >= EQ6_MIN_GAP_STEPS)
+    assert len(session.learner.cuts) == sum(len(r.presses) for r in taught)
+    assert all(c.contains(theta_star, tol=1e-9) for c in session.learner.cuts)
+
+
+def test_that_the_eq6_teachers_corrections_start_with_the_single_best_and_descend():
+    from companion.teacher import DEFAULT_THETA_STAR, eq6_correction, eq6_corrections
+
+    planner = Planner(load_scenario("paper"), "4d")
+    plan = planner.solve(cost_family("4d").omega0_centre)
+    theta_star = np.array(DEFAULT_THETA_STAR["4d"])
+    best = eq6_correction(planner, plan, theta_star)
+    several = eq6_corrections(planner, plan, theta_star, 4)
+    assert best in several and 1 < len(several) <= 4
+    g_mat, g_vec = planner.control_gradient(plan)
+    for t, key in several:  # each is a descent direction of J(theta*) along the plan (eq. 6)
+        assert float(key.direction @ -(g_mat[t] @ theta_star + g_vec[t])) > 0
+
+
+def test_that_the_eq6_teacher_refuses_zero_corrections_a_flight():
+    from companion.session import TeachingSession
+    from companion.teacher import DEFAULT_THETA_STAR, Eq6Operator
+
+    session = TeachingSession(load_scenario("paper"), "4d")
+    for bad in (0, -1, 1.5):
+        with pytest.raises(ValueError):
+            Eq6Operator(session, DEFAULT_THETA_STAR["4d"], bad)
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow on the way, expected here
