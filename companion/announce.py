@@ -42,9 +42,9 @@ class Announcer:
         """One NAMED_VALUE_FLOAT to the station."""
         self.gcs.send(named_value_float(self.boot_ms(), name, value))
 
-    def set_state(self, state: pr.State) -> None:
-        """Change the session state; on a change publish it and say so."""
-        if state != self.state:
+    def set_state(self, state: pr.State, *, announce: bool = False) -> None:
+        """Change the session state; on a change (or with `announce`) publish it and say so."""
+        if announce or state != self.state:
             self.state = state
             self.publish_state()
             self.say(SEV_INFO, f"lfc: {state.name.lower()}" + (f" {self.flight_k}" if state == pr.State.FLYING else ""))

@@ -47,6 +47,7 @@ from companion.update import Update
 from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
 log = logging.getLogger("lfc.companion")
+TRACK_SLACK_S = 30.0  # flown positions kept beyond a flight's duration (its lead, grace and slow telemetry)
 
 
 class Daemon:
@@ -71,7 +72,8 @@ class Daemon:
         self.controls: queue.Queue = queue.Queue()  # ControlRequest from the station thread
         self.first_heartbeat_s: float | None = None
         flight_duration_s = scenario.flight_duration_s
-        self.vehicle_side = Vehicle(self.vehicle, self.gcs, self.streamer, self.counters)
+        self.vehicle_side = Vehicle(self.vehicle, self.gcs, self.streamer, self.counters,
+                                    track_s=flight_duration_s + TRACK_SLACK_S)
         self.announcer = Announcer(self.gcs, session, flight_duration_s, self.t_start)
         self.station = StationInput(self.gcs, self.vehicle_side, self.announcer, session, store, self.controls,
                                     self.counters, self.stats, flight_duration_s, bool(args.autostart))
@@ -115,7 +117,7 @@ class Daemon:
         """Everything dropped, by reason (link parse errors and the daemon's own checks)."""
         out = dict(self.counters)
         for ep in (self.gcs, self.vehicle):
-            for k, v in ep.counters.items():
+            for k, v in dict(ep.counters).items():  # a copy: the rx threads add reasons as they come
                 if k.startswith("rx_") and k not in ("rx_datagrams", "rx_msgs"):
                     out[f"{ep.name}_{k}"] = v
         return out

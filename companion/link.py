@@ -82,6 +82,11 @@ def guard_stream_timestamps(mav) -> None:
     mav.check_signature = check_then_keep
 
 
+def signing_timestamp_now() -> int:
+    """The MAVLink signing timestamp of the wall clock: 10 us ticks since 2015-01-01."""
+    return int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+
+
 def load_signing_key(path: str | Path) -> bytes:
     """A 32-byte signing key from a file: 32 raw bytes, 64 hex digits, or any passphrase
     (hashed with SHA-256, as MAVProxy's `signing setup` does). LinkError if unreadable or empty."""
@@ -167,9 +172,10 @@ class Endpoint:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         except OSError:
             pass
-        self.peers: dict[tuple[str, int], float] = {}
+        self.peers: dict[tuple[str, int], float] = {}  # learnt by the rx thread, read by senders: _peers_lock
         self.counters: collections.Counter = collections.Counter()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # one sender at a time (pymavlink's encoder state)
+        self._peers_lock = threading.Lock()
         self._tx = mavlink.MAVLink(_Writer(self), srcSystem=src_system, srcComponent=src_component)
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
@@ -178,7 +184,7 @@ class Endpoint:
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise LinkError("a MAVLink signing key has 32 bytes")
-            stamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+            stamp = signing_timestamp_now()
             for mav, sign in ((self._tx, True), (self._rx, False)):
                 mav.signing.secret_key = signing_key
                 mav.signing.sign_outgoing = sign
@@ -201,10 +207,12 @@ class Endpoint:
     def targets(self) -> list[tuple[str, int]]:
         """Where a datagram goes: the fixed destination (udpout) and the live peers."""
         now = time.monotonic()
-        for addr in [a for a, seen in self.peers.items() if now - seen > PEER_TIMEOUT_S]:
-            del self.peers[addr]
+        with self._peers_lock:
+            for addr in [a for a, seen in self.peers.items() if now - seen > PEER_TIMEOUT_S]:
+                del self.peers[addr]
+            peers = list(self.peers)
         out = [] if self.destination is None else [self.destination]
-        out.extend(a for a in self.peers if a != self.destination)
+        out.extend(a for a in peers if a != self.destination)
         return out
 
     def send_raw(self, data: bytes) -> None:
@@ -219,6 +227,9 @@ class Endpoint:
     def send(self, msg) -> None:
         """Encode (MAVLink 2, signed when signing is on) and send one message."""
         with self._lock:
+            if self.signing:  # pymavlink adds 1 (10 us) per message: keep the stamp on the clock, or
+                # after a minute a peer that starts later takes our stream as more than 60 s old
+                self._tx.signing.timestamp = max(self._tx.signing.timestamp, signing_timestamp_now())
             self._tx.send(msg)
 
     def forward(self, frame: bytes) -> None:
@@ -249,9 +260,10 @@ class Endpoint:
             msgs = self.parse(data)
             if not msgs:  # junk (or badly signed) from many ports must not push real peers out
                 continue
-            if addr not in self.peers and len(self.peers) >= MAX_PEERS:
-                del self.peers[min(self.peers, key=self.peers.get)]
-            self.peers[addr] = now
+            with self._peers_lock:
+                if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+                    del self.peers[min(self.peers, key=self.peers.get)]
+                self.peers[addr] = now
             for msg in msgs:
                 msg.src_addr = addr  # who sent it (per-sender rate limits)
                 out.append(msg)

@@ -103,6 +103,9 @@ class TeachingLoop:
         except SessionEnded:
             pass
         finally:
+            with self.station.press_lock:  # an abort or a stop mid-flight: no press is taken any more
+                w = self.station.window
+                self.station.window = FlightWindow(w.k, w.t0_boot_ms, w.duration_s, False)
             out.set_state(pr.State.DONE)
             self.store.event("done", f"success={self.success}")
             out.say(SEV_INFO, f"lfc: done, success={int(self.success)}")
@@ -406,8 +409,7 @@ class TeachingLoop:
         out.flight_k, out.t0_boot_ms = k, t0_ms
         self.station.window = FlightWindow(k, t0_ms, out.flight_duration_s, True)
         self.streamer.set_reference(ref)
-        out.state = None  # force the announcement
-        out.set_state(pr.State.FLYING)
+        out.set_state(pr.State.FLYING, announce=True)  # each flight is announced (its number and start)
         end_s = ref.end_s
         self.wait_vehicle(end_s + PRESS_GRACE_S, wall_min_s=0.0)
         wall_end = time.monotonic()

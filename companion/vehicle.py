@@ -29,6 +29,7 @@ POSITION_JUMP_SPEED_M_S = 30.0  # a position sample further from the last than t
 POSITION_JUMP_SLACK_M = 2.0  # (plus this) is a glitch, not a flight: not the vehicle's position ...
 POSITION_RESET_SAMPLES = 3  # ... until this many samples in a row agree with it (an estimator reset)
 MAX_CLOCK_RATE = 100.0  # vehicle seconds a clock may advance per wall second (SITL runs faster than real time)
+TRACK_MAX_HZ = 250.0  # flown positions are kept at most this often (LOCAL_POSITION_NED may come faster)
 CLOCK_SLACK_S = 1.0  # ... plus this: a sample further ahead is a glitch like a position jump
 OFFBOARD_CUSTOM_MODE = 6 << 16  # PX4 custom_mode = main_mode << 16 | sub_mode << 24 (PX4-NOTES.md)
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
@@ -108,7 +109,8 @@ def override_of(status: VehicleStatus | None, since_wall_s: float) -> str | None
 class Vehicle:
     """The vehicle link's receive side (snapshots, status, flown positions, acks) and its commands."""
 
-    def __init__(self, link: Endpoint, gcs: Endpoint, streamer: Streamer, counters: collections.Counter) -> None:
+    def __init__(self, link: Endpoint, gcs: Endpoint, streamer: Streamer, counters: collections.Counter,
+                 track_s: float = 80.0) -> None:
         self.link = link
         self.signed = bool(getattr(link, "signing", False))  # only signed 1/1 messages are the vehicle's state
         self.warned_signing = False  # said once: the vehicle signs, the companion has no key
@@ -116,7 +118,9 @@ class Vehicle:
         self.streamer = streamer
         self.counters = counters  # what was dropped, by reason (shared with the daemon)
         self.acks: queue.Queue = queue.Queue(maxsize=64)
-        self.flown: collections.deque = collections.deque(maxlen=4000)  # (t_boot_ms, pos_enu)
+        # (t_boot_ms, pos_enu): the last track_s of positions at up to TRACK_MAX_HZ, a whole flight (`track_s`
+        # is the daemon's: the flight and its lead and grace) however fast a station has the telemetry sent
+        self.flown: collections.deque = collections.deque(maxlen=int(math.ceil(max(track_s, 1.0) * TRACK_MAX_HZ)))
         self.snapshot: VehicleSnapshot | None = None
         self.status: VehicleStatus | None = None
         self.rebooted = False
@@ -176,7 +180,8 @@ class Vehicle:
                 return  # the setpoints keep their clock; the position stays the last believed one
             self._jump = None
             self.snapshot = snap
-            self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
+            if not self.flown or snap.t_boot_ms - self.flown[-1][0] >= 1e3 / TRACK_MAX_HZ:
+                self.flown.append((snap.t_boot_ms, snap.pos_enu_m))
             self.streamer.tick(snap)
         elif kind == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             old = self.status

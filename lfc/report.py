@@ -24,6 +24,28 @@ def _gate_outline(g):
     return x, outer, inner
 
 
+def _check_flights(flights, state_db) -> None:
+    """StoreError naming the flight whose trajectories are not (N, 3+) arrays or whose theta is not
+    as many finite numbers as the others' (a damaged journal: refused, not drawn half-way)."""
+    from companion.store import StoreError
+
+    dims = set()
+    for f in flights:
+        for name in ("plan_x", "flown"):
+            a = getattr(f, name)
+            if a is not None and len(a) and (np.ndim(a) != 2 or np.shape(a)[1] < 3):
+                raise StoreError(f"{state_db}: flight {f.k}: {name} is not an array of positions (shape {np.shape(a)})")
+        try:
+            theta = np.asarray(f.theta, dtype=float)
+        except (TypeError, ValueError):
+            theta = np.empty((0, 0))
+        if theta.ndim != 1 or not len(theta) or not np.all(np.isfinite(theta)):
+            raise StoreError(f"{state_db}: flight {f.k}: theta is not a list of finite numbers ({f.theta!r})"[:200])
+        dims.add(len(theta))
+        if len(dims) > 1:
+            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, other flights {min(dims)}")
+
+
 def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None = None) -> list[Path]:
     """Render the PNGs; returns their paths."""
     import matplotlib
@@ -40,6 +62,7 @@ def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None 
         meta = store.meta()
     finally:
         store.close()
+    _check_flights(flights, state_db)
     scenario = load_scenario(scenario_name or meta.get("scenario", "paper"))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

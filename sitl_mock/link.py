@@ -152,8 +152,13 @@ def setup_signing(mav, secret_key: bytes, *, sign_outgoing: bool) -> None:
     mav.signing.secret_key = bytes(secret_key)
     mav.signing.sign_outgoing = sign_outgoing
     mav.signing.link_id = 0
-    mav.signing.timestamp = int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
+    mav.signing.timestamp = signing_stamp()
     _guard_stream_timestamps(mav)
+
+
+def signing_stamp() -> int:
+    """Now as a MAVLink signing timestamp (10 us ticks since 2015-01-01, the wall clock as PX4's)."""
+    return int((max(time.time(), SIGNING_EPOCH_S) - SIGNING_EPOCH_S) * 100_000)
 
 
 def _guard_stream_timestamps(mav) -> None:

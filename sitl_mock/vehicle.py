@@ -33,7 +33,7 @@ from . import telemetry as tm
 from .commander import (ACCEPTED, DENIED, NOTICE, UNSUPPORTED, WARNING, Commander, Mode)
 from .controller import NAN, Controller, ControllerGains, Setpoint
 from .frames import enu_to_ned, wrap_pi
-from .link import Parser, UdpLink, mavlink, setup_signing
+from .link import Parser, UdpLink, mavlink, setup_signing, signing_stamp
 from .params import ParamStore
 from .physics import NoiseParams, Plant, PlantParams, WindParams, hover_state
 
@@ -182,6 +182,9 @@ class Vehicle:
     # --- output -----------------------------------------------------------------------
     def send(self, msg) -> None:
         """Encode (MAVLink 2, system/component of this vehicle) and send to every peer."""
+        if self._mav.signing.sign_outgoing:  # pymavlink adds 10 us a message: keep the stamps on the
+            # clock, or a companion started over a minute later takes the telemetry as a stale stream
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, signing_stamp())
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self.link.send(buf)

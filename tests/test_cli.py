@@ -153,6 +153,27 @@ def test_that_report_with_an_unknown_scenario_exits_2_naming_it(tmp_path):
     assert res.returncode == 2 and "nosuch" in res.stderr and "Traceback" not in res.stderr, res.stderr
 
 
+@pytest.mark.parametrize("column, value, says", [("plan_x", "[1, 2, 3]", "plan_x"), ("flown", "[[1, 2]]", "flown"),
+                                                ("theta", "[1, 2]", "theta has 2"), ("theta", '"x"', "theta is not")])
+def test_that_report_on_a_damaged_flight_row_exits_2_naming_the_flight(tmp_path, column, value, says):
+    # a 1-D plan or flown track, or thetas of different lengths, ended lfc report in a traceback (exit 1)
+    import sqlite3
+
+    from companion.store import Store
+
+    db = _journal(tmp_path / "s.db")
+    s = Store(db)
+    s.begin_flight(2, [0, 0, 0.03, 0.25], 1.0, 1, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.close()
+    con = sqlite3.connect(db)
+    con.execute(f"UPDATE flights SET {column} = ? WHERE k = 2", (value,))
+    con.commit()
+    con.close()
+    res = _lfc("report", str(db), "--out", str(tmp_path / "out"))
+    assert res.returncode == 2 and "flight 2" in res.stderr and says in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+
+
 @pytest.mark.parametrize("timeout", ["-1", "0", "nan", "inf"])
 def test_that_a_demo_timeout_that_is_not_a_positive_number_of_seconds_exits_2(tmp_path, timeout):
     # --timeout -1 started the three processes, stopped them at once and exited 1

@@ -489,3 +489,39 @@ def test_that_command_int_and_broadcast_commands_for_the_companion_are_answered(
     assert [(a.command, a.result) for a in acks] == [(pr.MAV_CMD_USER_1, pr.UNSUPPORTED),
                                                      (pr.MAV_CMD_USER_2, pr.DENIED)]  # nothing to undo
     assert acks[1].progress == pr.DenyReason.NOTHING_TO_UNDO
+
+
+def test_that_an_abort_mid_flight_closes_the_press_window(daemon_and_station):
+    # found by a review: the window stayed open after an abort, so presses during the landing and
+    # after DONE were acknowledged and journaled under the flight, and a resume made them cuts
+    from companion.offboard import VehicleSnapshot
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    vehicle.snapshot = VehicleSnapshot(9000, tuple(daemon.scenario.start_pos_enu_m), (0.0, 0.0, 0.0),
+                                       time.monotonic() + 60)
+    vehicle.command = lambda *a, **kw: pr.ACCEPTED
+    daemon.controls.put(pr.ControlRequest(pr.Action.ABORT))  # the operator aborts while flight 2 flies
+    loop.station.started = True
+    loop.args.exit_on_done = True
+    loop._teach = lambda k: loop.fly_flight(2)
+    loop.run()
+    assert daemon.announcer.state == pr.State.DONE and not daemon.station.window.open
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.UP), 4242, float("nan"), 0)
+    acks = [(a.result, a.progress) for a in _acks(station) if a.command == pr.MAV_CMD_USER_1]
+    assert acks == [(pr.DENIED, pr.DenyReason.NOT_FLYING)] and daemon.store.press(4242) is None
+
+
+def test_that_the_announcer_never_has_no_state_and_announces_each_flight(daemon_and_station):
+    # a flight was announced by setting the state to None first: a publisher tick in between raised
+    # in int(None) and stopped the heartbeats and state for the rest of the session
+    daemon, station = daemon_and_station
+    out = daemon.announcer
+    seen = []
+    out.publish_state = lambda: seen.append(out.state)
+    out.set_state(pr.State.FLYING)
+    out.set_state(pr.State.FLYING)  # no change: not announced again
+    out.set_state(pr.State.FLYING, announce=True)  # the next flight: announced again
+    assert seen == [pr.State.FLYING, pr.State.FLYING]
+    assert "out.state = None" not in open(sys.modules["companion.teaching_loop"].__file__).read()
+

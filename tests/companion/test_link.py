@@ -138,3 +138,59 @@ def test_that_junk_from_many_ports_does_not_push_a_peer_out():
         real.close()
         for s in junk:
             s.close()
+
+
+def test_that_signed_messages_keep_the_clocks_time_so_a_later_peer_takes_them():
+    # pymavlink adds 10 us per signed message: stamps set once at start fell a second behind the clock
+    # every second, and a peer starting over a minute later took the stream as stale and dropped it all
+    sender = Endpoint("udpout:127.0.0.1:9", 1, 191, signing_key=KEY)
+    sender._tx.signing.timestamp -= 65 * 100_000  # as if it had sent for 65 s at 10 messages a second
+    late = Endpoint("udpin:127.0.0.1:0", 255, 190, signing_key=KEY)  # a station started now
+    frames = []
+    sender.send_raw = frames.append
+    try:
+        sender.send(mavlink.MAVLink_command_long_message(255, 190, 31010, 0, 3, 1, 0.5, 0, 0, 0, 0))
+        assert abs(sender._tx.signing.timestamp - _now_stamp()) < 100_000  # within a second of the clock
+        assert [m.get_type() for m in late.parse(frames[0])] == ["COMMAND_LONG"]
+        assert late.counters["rx_bad_signature"] == 0
+    finally:
+        sender.close()
+        late.close()
+
+
+def test_that_peers_learnt_by_the_receiver_never_break_a_sender():
+    # the rx thread adds and evicts peers while others send: a sender iterating the peers dict
+    # died with "dictionary changed size during iteration"
+    import sys
+    import threading
+
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(64)]
+    beat = bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None, 255, 190)))
+    errors, stop = [], threading.Event()
+
+    def send_forever():
+        try:
+            while not stop.is_set():
+                ep.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        except Exception as err:  # what the race raised in the sender
+            errors.append(err)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    sender = threading.Thread(target=send_forever)
+    sender.start()
+    try:
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline and not errors:
+            for s in socks:
+                s.sendto(beat, ep.local_address)
+            ep.receive(0.0)
+    finally:
+        stop.set()
+        sender.join()
+        sys.setswitchinterval(old)
+        ep.close()
+        for s in socks:
+            s.close()
+    assert errors == []

@@ -173,3 +173,20 @@ def test_that_a_signing_autopilot_without_our_key_is_reported_once(caplog):
             v.on_message(msg, now=100.0 + t_ms * 1e-3)
     assert [r.message for r in caplog.records].count(
         "the autopilot signs its MAVLink: start the companion with --vehicle-signing-key") == 1
+
+
+@pytest.mark.parametrize("rate_hz, seconds", [(50, 120), (1000, 20)])
+def test_that_the_flown_track_holds_a_whole_long_flight_at_any_telemetry_rate(rate_hz, seconds):
+    # the track held 4000 samples (80 s at 50 Hz): a longer flight's gates were judged on its tail only
+    from companion.vehicle import TRACK_MAX_HZ
+
+    relay = _Forwards()
+    v = Vehicle(None, relay, relay, collections.Counter(), track_s=seconds + 10.0)
+    px4 = ("127.0.0.1", 14580)
+    for i in range(rate_hz * seconds):
+        t_ms = 1000 + i * 1000 // rate_hz
+        v.on_message(_from(px4, _position(t_ms, 1e-3 * i)), now=100.0 + t_ms * 1e-3)
+    ts = [t for t, _ in v.flown]
+    assert ts[0] == 1000 and ts[-1] >= 1000 + seconds * 1e3 - 25  # the whole flight is there
+    assert min(b - a for a, b in zip(ts, ts[1:])) >= min(1e3 / rate_hz, 1e3 / TRACK_MAX_HZ)
+    assert len(v.flown) <= (seconds + 1) * min(rate_hz, TRACK_MAX_HZ)

@@ -243,3 +243,31 @@ def collections_counter():
     import collections
 
     return collections.Counter()
+
+
+def test_that_a_signing_vehicles_telemetry_keeps_the_clocks_time_for_a_companion_started_later():
+    # pymavlink adds 10 us per signed message: at 50+ messages a second the stamps fell behind the clock,
+    # and a companion started (or restarted) over a minute later took the telemetry as a stale stream
+    import collections
+    import time
+
+    from sitl_mock.link import Parser
+    from sitl_mock.vehicle import Vehicle, VehicleConfig
+
+    key = bytes(range(32))
+    sent = []
+
+    class _Link:
+        def send(self, data):
+            sent.append(bytes(data))
+
+        def close(self):
+            pass
+
+    vehicle = Vehicle(VehicleConfig(url="udpin:127.0.0.1:0", signing_key=key), link=_Link())
+    vehicle._mav.signing.timestamp -= 65 * 100_000  # as if it had sent telemetry for a long while
+    vehicle.send(mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3))
+    vehicle.send(mavlink.MAVLink_command_ack_message(400, 0))
+    later = Parser(collections.Counter(), key)  # a companion that starts now
+    assert [m.get_type() for m in later.parse(sent[1])] == ["COMMAND_ACK"]
+    assert abs(vehicle._mav.signing.timestamp - (time.time() - 1420070400) * 100_000) < 100_000
