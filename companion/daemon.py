@@ -20,7 +20,8 @@ companion.teaching_loop, its update after each flight companion.update). They sh
 snapshots and queues; this module wires them and is the process's entry point.
 
 Exit codes: 0 done (success with --exit-on-done; SIGTERM), 1 done without success, 2 bad
-input (bad model: use --filter off; bad scenario, state file or URL).
+input (bad model: use --filter off; bad scenario, state file or URL) or a journal that could
+no longer be written during the session (the vehicle is landed first).
 """
 from __future__ import annotations
 

@@ -11,12 +11,15 @@ leaves OFFBOARD or is disarmed: RC or GCS mode switch, PX4 failsafe) wins: the f
 is ended the same way, and the companion sends no mode change or arm command until the operator
 starts again (`on_pilot_override`). So does a refused handshake (PX4 denies OFFBOARD or arming,
 or still rejects it temporarily after HANDSHAKE_TRIES warm-ups): the companion does not ask again
-by itself. Runs on the main thread; it reads the vehicle's snapshots and
+by itself. A journal that can no longer be written (disk full, read-only) ends the session:
+what the operator taught from then on would be lost, so the vehicle lands where it is and the
+daemon exits 2. Runs on the main thread; it reads the vehicle's snapshots and
 the controls queue, and replaces the press window whole.
 """
 from __future__ import annotations
 
 import enum
+import logging
 import math
 import queue
 import threading
@@ -31,7 +34,7 @@ from companion.link import mavlink
 from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return_waypoints, RETURN_SPEED_M_S,
                                 TAKEOFF_SPEED_M_S)
 from companion.scenario import GateCheck
-from companion.store import Store
+from companion.store import Store, StoreError
 from companion.update import Update
 from companion.vehicle import (OFFBOARD_CUSTOM_MODE, HandshakeRefused, PilotOverride, Vehicle, VehicleLost,
                                override_of)
@@ -43,6 +46,9 @@ STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (P
 HANDSHAKE_TRIES = 3  # answers TEMPORARILY_REJECTED before a handshake command counts as refused
 SETTLE_TOL_M = 0.5
 START_TOL_M = 1.5  # a flight starts only this close to the scenario's start (its plan's x_0)
+
+
+log = logging.getLogger("lfc.companion")
 
 
 class SessionEnded(Exception):
@@ -79,6 +85,7 @@ class TeachingLoop:
         self.update = update
         self.stop = stop
         self.success = False
+        self.journal_error: str | None = None  # the journal could not be written: the session stopped
         self.finish_requested = False
         self.relearn_requested = False
         self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
@@ -102,18 +109,38 @@ class TeachingLoop:
                 self.land()
         except SessionEnded:
             pass
+        except StoreError as err:  # what is taught from here on could not be kept: stop and land
+            self.journal_error = str(err)
+            log.error("%s: the session stops and the vehicle lands", err)
+            out.say(SEV_WARNING, "journal write failed: landing")
+            self._land_after_journal_error()
         finally:
             with self.station.press_lock:  # an abort or a stop mid-flight: no press is taken any more
                 w = self.station.window
                 self.station.window = FlightWindow(w.k, w.t0_boot_ms, w.duration_s, False)
             out.set_state(pr.State.DONE)
-            self.store.event("done", f"success={self.success}")
+            try:
+                self.store.event("done", f"success={self.success}")
+            except StoreError as err:
+                self.journal_error = self.journal_error or str(err)
             out.say(SEV_INFO, f"lfc: done, success={int(self.success)}")
+        if self.journal_error is not None:
+            return 2
         if self.args.exit_on_done:
             time.sleep(0.3)
             return 0 if self.success else 1
         self.stop.wait()
         return 0
+
+    def _land_after_journal_error(self) -> None:
+        """Land where the vehicle is if the companion flies it (after a handshake, no override since)."""
+        if self.guard_since is None:
+            return  # not the companion's to land: before the handshake, or the pilot has it
+        try:
+            self.check_override()
+            self.land()
+        except (VehicleLost, PilotOverride, HandshakeRefused, SessionEnded) as err:
+            log.error("no landing after the journal error: %s", err)
 
     def fly_return_safely(self) -> bool:
         """The way back to the start, unless the vehicle is lost; False if the pilot took over on

@@ -525,3 +525,35 @@ def test_that_the_announcer_never_has_no_state_and_announces_each_flight(daemon_
     assert seen == [pr.State.FLYING, pr.State.FLYING]
     assert "out.state = None" not in open(sys.modules["companion.teaching_loop"].__file__).read()
 
+
+
+def test_that_a_journal_that_cannot_be_written_mid_session_lands_the_vehicle_and_exits_2(daemon_and_station):
+    # a StoreError (disk full, read-only journal) from the main thread ended the daemon in a traceback
+    # with the vehicle left in OFFBOARD holding its last setpoint
+    from companion.offboard import VehicleSnapshot
+    from companion.store import StoreError
+    from companion.vehicle import OFFBOARD_CUSTOM_MODE, VehicleStatus
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    vehicle.snapshot = VehicleSnapshot(9000, tuple(daemon.scenario.start_pos_enu_m), (0.0, 0.0, 0.0),
+                                       time.monotonic() + 60)
+    commands = []
+    vehicle.command = lambda command, *a, **kw: commands.append(command) or pr.ACCEPTED
+    loop.station.started = True
+    loop.guard_since = time.monotonic() - 1.0  # handshaken: the companion flies it
+
+    def teach(k):
+        vehicle.status = VehicleStatus(True, OFFBOARD_CUSTOM_MODE, 1, time.monotonic())  # lands at once
+        daemon.store.event = _fail  # the disk is full from now on
+        raise StoreError("state file state.db: database or disk is full")
+
+    def _fail(*a, **kw):
+        raise StoreError("state file state.db: database or disk is full")
+
+    loop._teach = teach
+    assert loop.run() == 2
+    from companion.link import mavlink
+    assert commands == [mavlink.MAV_CMD_NAV_LAND] and daemon.announcer.state == pr.State.DONE
+    assert "disk is full" in loop.journal_error
+    assert any("journal write failed" in t for t in _texts(station))
