@@ -6,7 +6,9 @@ the drone, extrapolated along its current velocity, is heading to miss the openi
 next gate (judged shortly before the drone reaches it), it decides on one of the six keys,
 and presses it after a human reaction time. Where the last flight landed off the target,
 it corrects that in the next flight (a person who has just watched the drone fall short
-knows it will again), one key for each axis it missed on (short and low: W, then up). Each
+knows it will again), one key for each axis it missed on (short and low: W, then up), and
+it then does not press the opposite of such a key at a gate (no "lower" at gate A in a flight
+after one that landed low: it fixes the landing first). Each
 gate and the landing are judged once per flight, so there are a few presses per flight at most.
 How a meant press comes out (slips, re-presses, double presses) is
 `companion.slips.OperatorModel`, seeded.
@@ -46,6 +48,9 @@ class TeachingPolicy:
     landing_keys_max: int = 3  # axes corrected per landing (1: only the largest miss, as before 2026-12-18)
     accel_time_constant_s: float = 0.2  # how quickly the operator's sense of acceleration follows the drone
     max_presses_per_flight: int = 3
+    # a gate key opposite to a landing key of this flight (DOWN at a gate after a flight that landed
+    # low) is not pressed: the person fixes the landing it remembers first (2026-12-18, see README)
+    gate_yields_to_landing: bool = True
 
 
 class SimulatedOperator:
@@ -130,6 +135,8 @@ class SimulatedOperator:
             self._judged.add(gate.name)
             t_cross = max(0.0, (x0 - pos[0]) / vel[0])
             key = self._gate_key(gate, self._extrapolate(pos, vel, t_cross))
+            if key is not None and self.policy.gate_yields_to_landing and key.opposite in self._landing_memory:
+                return None
             return (key, f"gate {gate.name}") if key is not None else None
         return None
 

@@ -97,6 +97,21 @@ def test_that_a_landing_off_on_two_axes_gets_both_keys_largest_miss_first():
     assert [p.key for p in _fly(one_key, inside)] == [Key.UP]
 
 
+@pytest.mark.parametrize("yields", [True, False])
+def test_that_after_a_low_landing_a_gate_too_high_gets_no_descend_press(yields):
+    # a person who has just watched the drone land low does not ask for lower at a gate: it fixes the
+    # landing first (the two keys are nearly opposite cuts; 7-D held-out seeds 20-59 learnt 8/40 -> 24/40)
+    teacher = _teacher(gate_yields_to_landing=yields)
+    low = SCENARIO.target_pos_enu_m + np.array([0.0, 0.0, -3.0])
+    _fly(teacher, _straight(**THROUGH, end_enu_m=low))  # through both gates, landed 3 m low
+    high_at_a = _straight(y_m=0.5, z_m=10.0, end_enu_m=low)  # above gate A's opening, landing low again
+    _fly(teacher, high_at_a)
+    keys = [key for key, _, _ in teacher.intended_log]
+    assert (Key.DOWN in keys) is not yields and Key.UP in keys  # the landing key is pressed either way
+    fresh = _teacher(gate_yields_to_landing=yields)  # no landing remembered: the gate's key as always
+    assert [p.key for p in _fly(fresh, high_at_a)][:1] == [Key.DOWN]
+
+
 def test_that_no_more_than_max_presses_are_meant_in_a_flight():
     teacher = _teacher(max_presses_per_flight=1)
     landed = SCENARIO.target_pos_enu_m + np.array([0.0, 0.0, -4.0])
