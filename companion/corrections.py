@@ -153,7 +153,10 @@ class StationInput:
             with self.press_lock:
                 old = self.store.press(req.seq)
                 if old is not None:
-                    if old.key != int(req.key) or (req.flight is not None and old.flight != req.flight):
+                    # a resend repeats the key, the flight and the press time (two stations share one
+                    # identity, so a number is another press's if any of them differs)
+                    if (old.key != int(req.key) or (req.flight is not None and old.flight != req.flight)
+                            or (req.t_s is not None and old.t_s != req.t_s)):
                         self._deny(msg, pr.Denied(pr.DenyReason.BAD_SEQUENCE, f"seq {req.seq} is another press's",
                                                   req.seq))
                         return

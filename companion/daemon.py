@@ -65,7 +65,8 @@ class Daemon:
                                 signing_key=vehicle_signing_key)
         self.gcs = Endpoint(args.gcs, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="gcs", signing_key=signing_key)
         self.streamer = Streamer(self.vehicle, VEHICLE_SYS_ID, VEHICLE_COMP_ID,
-                                 fence=(session.planner.region_lo_m, session.planner.region_hi_m))
+                                 fence=(session.planner.region_lo_m, session.planner.region_hi_m),
+                                 ground_fence=(scenario.region_lo_m, scenario.region_hi_m))
         self.stop = threading.Event()
         self.t_start = time.monotonic()
         self.counters: collections.Counter = collections.Counter()  # what was dropped, by reason

@@ -81,7 +81,8 @@ class Reference:
 
     Before t0 it is the first sample at rest; after the end the last sample at rest."""
 
-    def __init__(self, pos_enu_m, vel_enu_m_s, dt_s: float, t0_s: float, label: str = "") -> None:
+    def __init__(self, pos_enu_m, vel_enu_m_s, dt_s: float, t0_s: float, label: str = "",
+                 ground_ok: bool = False) -> None:
         pos = np.asarray(pos_enu_m, dtype=float)
         vel = np.asarray(vel_enu_m_s, dtype=float)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape != vel.shape or len(pos) < 2:
@@ -89,6 +90,9 @@ class Reference:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and dt_s > 0 and math.isfinite(t0_s)):
             raise ValueError("Reference: non-finite samples")
         self.t0_s, self.dt_s, self.label = float(t0_s), float(dt_s), label
+        # True for a reference that may run below the flight box's floor margin, down to the region's
+        # floor (the ground): a take-off from the ground, a hold where the vehicle already is
+        self.ground_ok = bool(ground_ok)
         self.duration_s = dt_s * (len(pos) - 1)
         self._spline = CubicSpline(t0_s + dt_s * np.arange(len(pos)), pos, bc_type=((1, vel[0]), (1, vel[-1])))
         self._first, self._last = tuple(pos[0]), tuple(pos[-1])
@@ -110,13 +114,14 @@ class Reference:
         return Setpoint(t_s, tuple(s(t_s)), tuple(s(t_s, 1)), tuple(s(t_s, 2)))
 
 
-def hold(pos_enu_m, t_s: float = 0.0) -> Reference:
-    """Hold a point."""
+def hold(pos_enu_m, t_s: float = 0.0, ground_ok: bool = False) -> Reference:
+    """Hold a point (ground_ok: see `Reference`; for a hold where the vehicle is)."""
     p = np.asarray(pos_enu_m, dtype=float)
-    return Reference(np.vstack([p, p]), np.zeros((2, 3)), 1.0, t_s, "hold")
+    return Reference(np.vstack([p, p]), np.zeros((2, 3)), 1.0, t_s, "hold", ground_ok)
 
 
-def min_jerk_path(waypoints, t0_s: float, speed_m_s: float, dt_s: float = 0.05, label: str = "") -> Reference:
+def min_jerk_path(waypoints, t0_s: float, speed_m_s: float, dt_s: float = 0.05, label: str = "",
+                  ground_ok: bool = False) -> Reference:
     """Minimum-jerk moves through waypoints (at rest at each), at about speed_m_s on average."""
     pts = [np.asarray(w, dtype=float) for w in waypoints]
     pos, vel = [pts[0]], [np.zeros(3)]
@@ -133,8 +138,8 @@ def min_jerk_path(waypoints, t0_s: float, speed_m_s: float, dt_s: float = 0.05, 
         pos.extend(a + (b - a) * shape)
         vel.extend((b - a) * dshape)
     if len(pos) < 2:
-        return hold(pts[0], t0_s)
-    return Reference(np.array(pos), np.array(vel), dt_s, t0_s, label)
+        return hold(pts[0], t0_s, ground_ok)
+    return Reference(np.array(pos), np.array(vel), dt_s, t0_s, label, ground_ok)
 
 
 def return_waypoints(scenario, from_enu_m) -> list[np.ndarray]:
@@ -206,7 +211,10 @@ class Streamer(threading.Thread):
     """Sends one setpoint per vehicle position sample (50 Hz vehicle time) from the current reference."""
 
     def __init__(self, vehicle: Endpoint, target_system: int = 1, target_component: int = 1,
-                 fence: tuple | None = None) -> None:
+                 fence: tuple | None = None, ground_fence: tuple | None = None) -> None:
+        """fence: the (lo, hi) ENU box every setpoint is clipped to; ground_fence: the box for the
+        references marked ground_ok (take-off, holds where the vehicle is), e.g. the region down to
+        its floor where the fence keeps a margin above the ground; None: the fence."""
         super().__init__(name="setpoint-streamer", daemon=True)
         self.vehicle = vehicle
         self.target = (target_system, target_component)
@@ -220,6 +228,7 @@ class Streamer(threading.Thread):
         self.send_vehicle_ms: deque = deque(maxlen=20_000)
         self._last_good: Setpoint | None = None
         self.fence = fence
+        self.ground_fence = fence if ground_fence is None else ground_fence
         self.fenced = 0
 
     def set_reference(self, ref: Reference | None) -> None:
@@ -257,8 +266,9 @@ class Streamer(threading.Thread):
             if not sp.finite():
                 self.blocked_nonfinite += 1
                 sp = self._last_good or Setpoint(t_s, snap.pos_enu_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-            if self.fence is not None:
-                fenced = fence_setpoint(sp, *self.fence)
+            fence = self.ground_fence if ref.ground_ok else self.fence
+            if fence is not None:
+                fenced = fence_setpoint(sp, *fence)
                 self.fenced += fenced is not sp
                 sp = fenced
             self._last_good = sp

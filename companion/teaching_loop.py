@@ -290,7 +290,7 @@ class TeachingLoop:
         OFFBOARD (the pilot switched back) keep the last hold point, where it is held."""
         s, vs = self.vehicle.snapshot, self.vehicle.status
         if s is not None and (vs is None or override_of(vs, -math.inf) is not None):
-            self.streamer.set_reference(hold(s.pos_enu_m))
+            self.streamer.set_reference(hold(s.pos_enu_m, ground_ok=True))
 
     def check_override(self) -> None:
         """PilotOverride if a heartbeat since the handshake says the vehicle is out of OFFBOARD or
@@ -350,7 +350,7 @@ class TeachingLoop:
         while not self.vehicle.alive():
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
-        self.streamer.set_reference(hold(self.vehicle.snapshot.pos_enu_m))
+        self.streamer.set_reference(hold(self.vehicle.snapshot.pos_enu_m, ground_ok=True))  # on the ground: stays there
         self._warm_up()
         vs = self.vehicle.status
         if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:
@@ -360,7 +360,7 @@ class TeachingLoop:
         self.guard_since = time.monotonic()  # heartbeats from now on show what its answers did
         start = self.scenario.start_pos_enu_m
         waypoints, speed = self._to_start(self.vehicle.snapshot.pos_enu_m)
-        ref = min_jerk_path(waypoints, self.vehicle.time_s() + 0.1, speed, label="takeoff")
+        ref = min_jerk_path(waypoints, self.vehicle.time_s() + 0.1, speed, label="takeoff", ground_ok=True)
         self.streamer.set_reference(ref)
         self.wait_vehicle(ref.end_s, cond=lambda: self.near(start), timeout_wall_s=60.0)
         self.store.event("handshake", "offboard, armed, at start")

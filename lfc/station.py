@@ -1,7 +1,10 @@
 """The ground-station side of the correction protocol (README.md, "Correction protocol"), shared by
 `lfc teacher` and `lfc gcs`: one MAVLink endpoint as system 255, a 1 Hz GCS heartbeat,
 the companion's published state, presses sent with sequence numbers and resent until
-acknowledged.
+acknowledged. Every station is 255/190, so the companion tells presses apart by their numbers:
+a station starts at a random one, and a press denied as BAD_SEQUENCE (the number is journaled
+for another station's press) is sent again under a new number (`reissued`), at most
+MAX_REISSUES times; `answered` reports it under the number `press` returned.
 
 What a sender can make the station keep is bounded: the newest MAX_TEXTS STATUSTEXT lines, the
 newest MAX_ACKS COMMAND_ACKs. An ACK resolves a press only if it answers a sequence number this
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import math
+import random
 import re
 import time
 from dataclasses import dataclass, field
@@ -25,6 +29,8 @@ from companion.link import Endpoint, mavlink
 
 RESEND_S = 0.25  # resend an unacknowledged press after this long (wall)
 MAX_TRIES = 8
+MAX_REISSUES = 4  # a press denied because its sequence number is another press's is sent again under a new one
+REISSUE_JUMP = (1 << 12, 1 << 16)  # ... that far ahead (random): away from the other station's numbers
 COMPANION_SYS_ID = 1  # the vehicle's system (companion.vehicle.VEHICLE_SYS_ID; not imported: it pulls in scipy)
 MAX_THETA = 64  # theta0 .. theta63: a NAMED_VALUE_FLOAT "theta<i>" beyond is not the companion's
 MAX_TEXTS = 256  # STATUSTEXT lines kept (the newest)
@@ -44,10 +50,12 @@ def theta_index(name) -> int | None:
 
 @dataclass
 class Pending:
-    seq: int
+    seq: int  # on the wire
     msg: object
     sent_wall: float
     tries: int = 1
+    origin: int = -1  # the number `press` returned (differs from seq once reissued)
+    reissues: int = 0
 
 
 @dataclass
@@ -97,7 +105,11 @@ class Station:
                            signing_key=signing_key, link_id=1, accept_unsigned=True)
         self.signing = signing_key is not None
         self.view = CompanionView()
-        self.seq = seq_base if seq_base is not None else 1 + int(time.time() * 10) % (pr.MAX_SEQ // 2)
+        # a random first number: two stations share one identity (255/190) and the companion tells presses
+        # apart by number, so stations started together must not count alike (a collision is still
+        # caught: the companion denies the second press as BAD_SEQUENCE and it is reissued, `reissued`)
+        self._rng = random.Random()
+        self.seq = seq_base if seq_base is not None else self._rng.randrange(1, pr.MAX_SEQ // 2)
         self.pending: dict[int, Pending] = {}
         # seq -> the last trusted COMMAND_ACK for USER_1 (any station's press: the companion sends
         # its ACKs to every station), the newest MAX_ACKS
@@ -107,7 +119,7 @@ class Station:
         self.control_acks: collections.deque = collections.deque(maxlen=MAX_CONTROL_ACKS)
         self.texts: list[str] = []  # STATUSTEXT lines, the newest MAX_TEXTS
         self.positions: list = []  # LOCAL_POSITION_NED messages since the last drain
-        self.sent = self.acked = self.denied = self.given_up = 0
+        self.sent = self.acked = self.denied = self.given_up = self.reissued = 0
         self.companion_unsigned = 0  # messages posing as the companion, unsigned while this station signs
         self.acks_ignored = 0  # ACKs not from the companion (or unsigned with signing), or for no pending press
         self._last_hb = -math.inf
@@ -185,23 +197,46 @@ class Station:
         if seq not in self.pending:  # not this station's, or already answered / given up
             self.acks_ignored += 1
             return
-        del self.pending[seq]
-        self.answered.append((seq, msg))
+        p = self.pending.pop(seq)
+        if (msg.result == pr.DENIED and msg.progress == int(pr.DenyReason.BAD_SEQUENCE)
+                and p.reissues < MAX_REISSUES):
+            self._reissue(p)
+            return
+        self.answered.append((p.origin, msg))
         if msg.result == pr.ACCEPTED:
             self.acked += 1
         else:
             self.denied += 1
 
     def press(self, key: int, t_s: float = math.nan, flight: int = 0) -> int:
-        """Send a key press (resent until acknowledged); returns its sequence number."""
-        seq = self.seq
-        self.seq += 1
-        msg = mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0, float(key),
-                                                   float(seq), float(t_s), float(flight), 0.0, 0.0, 0.0)
+        """Send a key press (resent until acknowledged); returns its sequence number (the one its
+        entry in `answered` carries, also if it had to be reissued under another)."""
+        seq = self._next_seq()
+        msg = self._press_message(seq, key, t_s, flight)
         self.ep.send(msg)
-        self.pending[seq] = Pending(seq, msg, time.monotonic())
+        self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=seq)
         self.sent += 1
         return seq
+
+    def _next_seq(self) -> int:
+        seq = self.seq
+        self.seq = self.seq + 1 if self.seq + 1 < pr.MAX_SEQ else 1
+        return seq
+
+    @staticmethod
+    def _press_message(seq: int, key, t_s, flight):
+        return mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0, float(key),
+                                                    float(seq), float(t_s), float(flight), 0.0, 0.0, 0.0)
+
+    def _reissue(self, p: Pending) -> None:
+        """The companion holds another press under p's number: send p again under a new one."""
+        self.seq = (self.seq + self._rng.randrange(*REISSUE_JUMP)) % pr.MAX_SEQ
+        seq = self._next_seq()
+        old = p.msg
+        msg = self._press_message(seq, old.param1, old.param3, old.param4)
+        self.ep.send(msg)
+        self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=p.origin, reissues=p.reissues + 1)
+        self.reissued += 1
 
     def control(self, action: pr.Action) -> None:
         self.ep.send(mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_2, 0,

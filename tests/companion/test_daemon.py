@@ -475,6 +475,18 @@ def test_that_a_sequence_number_reused_for_another_key_is_denied_not_acknowledge
     assert [p.key for p in daemon.store.presses(flight=1)] == [int(Key.W)]
 
 
+def test_that_a_sequence_number_reused_for_the_same_key_at_another_time_is_another_press(daemon_and_station):
+    # two stations share one identity: a second station's W under a number the journal already holds
+    # for a W at 2.0 s is a different press (its time differs), denied so that it is sent again under
+    # a new number (lfc.station reissues it), not taken for a resend and dropped
+    daemon, station = daemon_and_station
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, 3.5, 0)
+    _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, math.nan, 0)  # no time given: a resend
+    acks = _acks(station)
+    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, 0)]
+    assert [(p.key, p.t_s) for p in daemon.store.presses(flight=1)] == [(int(Key.W), 2.0)]
+
+
 def test_that_command_int_and_broadcast_commands_for_the_companion_are_answered(daemon_and_station):
     from companion.link import mavlink
 

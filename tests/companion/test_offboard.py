@@ -1,11 +1,12 @@
 """ENU -> NED, references, the way back clear of the gates, the geofence."""
 import math
+import time
 
 import numpy as np
 import pytest
 
-from companion.offboard import (Setpoint, enu_to_ned, fence_setpoint, hold, min_jerk_path, ned_to_enu,
-                                path_clear_of_frames, return_waypoints, setpoint_message, yaw_enu_to_ned)
+from companion.offboard import (Setpoint, Streamer, VehicleSnapshot, enu_to_ned, fence_setpoint, hold, min_jerk_path,
+                                ned_to_enu, path_clear_of_frames, return_waypoints, setpoint_message, yaw_enu_to_ned)
 from companion.scenario import load_scenario
 
 
@@ -45,6 +46,46 @@ def test_that_a_reference_rests_before_and_after_and_never_returns_nan():
     mid = ref.sample((ref.t0_s + ref.end_s) / 2)
     assert mid.finite() and mid.vel_enu_m_s[0] > 0
     assert hold((1, 2, 3)).sample(7.0).pos_enu_m == (1.0, 2.0, 3.0)
+
+
+class _Sent:
+    """An endpoint that keeps what is sent to it."""
+
+    def __init__(self):
+        self.messages = []
+
+    def send(self, msg):
+        self.messages.append(msg)
+
+
+def _streamed_z_enu_m(streamer, ref, z_vehicle_m):
+    """The up coordinate of the setpoint the streamer sends for ref at one vehicle tick."""
+    sent = len(streamer.vehicle.messages)
+    streamer.set_reference(ref)
+    streamer.tick(VehicleSnapshot(1000, (0.0, 0.0, z_vehicle_m), (0.0, 0.0, 0.0), 0.0))
+    deadline = time.monotonic() + 5.0
+    while len(streamer.vehicle.messages) == sent and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return -streamer.vehicle.messages[-1].z
+
+
+def test_that_a_take_off_and_a_hold_on_the_ground_are_not_lifted_to_the_fences_floor():
+    # the flight box keeps 1.5 m above the ground; a vehicle on the ground (or held low after a pilot
+    # took over) would otherwise be commanded 1.5 m up the moment it is armed in OFFBOARD
+    flight_box = (np.array([-16.0, -16.0, 1.5]), np.array([16.0, 16.0, 18.5]))
+    region = (np.array([-16.0, -16.0, 0.0]), np.array([16.0, 16.0, 20.0]))
+    streamer = Streamer(_Sent(), fence=flight_box, ground_fence=region)
+    streamer.start()
+    try:
+        assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, 0.1), ground_ok=True), 0.1) == pytest.approx(0.1)
+        takeoff = min_jerk_path([(0, 0, 0.1), (0, 0, 4.0)], 5.0, 1.5, ground_ok=True)  # starts at 5 s
+        assert _streamed_z_enu_m(streamer, takeoff, 0.1) == pytest.approx(0.1)
+        assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, 0.1)), 0.1) == pytest.approx(1.5)  # any other reference
+        assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, -3.0), ground_ok=True), 0.1) == pytest.approx(0.0)
+        assert streamer.fenced == 2
+    finally:
+        streamer.stop()
+        streamer.join(2.0)
 
 
 def test_that_the_fence_keeps_setpoints_above_the_floor():

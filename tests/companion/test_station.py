@@ -74,6 +74,39 @@ def test_that_an_ack_resolves_only_a_pending_press_of_this_station_and_only_from
     assert st.acked == 1 and len(st.answered) == 1 and st.acks_ignored == 4
 
 
+def _deny(seq, reason):
+    return command_ack(pr.MAV_CMD_USER_1, pr.DENIED, int(reason), seq, pr.GCS_SYS_ID, 190)
+
+
+def test_that_a_press_whose_number_the_companion_holds_for_another_press_is_sent_again_under_a_new_one(
+        station_and_peer):
+    # two stations share the identity 255/190: the companion tells their presses apart by number only
+    st, open_peer = station_and_peer
+    companion = open_peer()
+    seq = st.press(3, 1.25, 2)
+    companion.send(_deny(seq, pr.DenyReason.BAD_SEQUENCE))
+    assert _poll_until(st, lambda: seq not in st.pending)
+    ((new, p),) = st.pending.items()
+    assert new != seq and p.origin == seq and st.reissued == 1 and not st.answered and st.denied == 0
+    assert (p.msg.param1, p.msg.param2, p.msg.param3, p.msg.param4) == (3.0, float(new), 1.25, 2.0)
+    companion.send(_ack(new))
+    assert _poll_until(st, lambda: not st.pending)
+    assert [s for s, _ in st.answered] == [seq] and st.acked == 1  # the caller's number
+    other = st.press(4, 1.5, 2)  # any other denial is the answer
+    companion.send(_deny(other, pr.DenyReason.NOT_FLYING))
+    assert _poll_until(st, lambda: not st.pending)
+    assert st.reissued == 1 and st.denied == 1 and [s for s, _ in st.answered][-1] == other
+
+
+def test_that_stations_started_together_do_not_count_alike():
+    a, b = Station("udpin:127.0.0.1:0"), Station("udpin:127.0.0.1:0")
+    try:
+        assert a.seq != b.seq and 0 < a.seq < pr.MAX_SEQ and 0 < b.seq < pr.MAX_SEQ
+    finally:
+        a.close()
+        b.close()
+
+
 @pytest.mark.parametrize("station_and_peer", [KEY], indirect=True, ids=["signing"])
 def test_that_a_signing_station_takes_only_a_signed_ack_and_still_shows_unsigned_telemetry(station_and_peer):
     st, open_peer = station_and_peer

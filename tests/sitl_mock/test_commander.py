@@ -208,7 +208,10 @@ def test_that_one_forged_frame_does_not_lock_a_signed_sender_out():
     assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
     assert parser.parse(command(evil)) == [] and parser.counters["rx_bad_signature"] == 1
     assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
-    assert parser.parse(command(good)[:-1] + b"\x00") == []  # a replayed stamp with a bad signature: still no
+    frame = command(good)
+    # a replayed stamp with a bad signature: still no (the last signature byte flipped: setting it to 0
+    # left the frame intact whenever that byte was already 0, one run in 256)
+    assert parser.parse(frame[:-1] + bytes([frame[-1] ^ 0xFF])) == []
     assert [m.get_type() for m in parser.parse(command(good))] == ["COMMAND_LONG"]
 
 

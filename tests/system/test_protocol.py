@@ -68,6 +68,44 @@ def test_that_a_resend_is_acked_again_counted_once_and_bad_input_is_survived(sys
     assert db.execute("SELECT COUNT(*) FROM presses WHERE seq IN (500, 501)").fetchone()[0] == 0
 
 
+def test_that_two_stations_counting_alike_lose_no_press(system):
+    # stations share the identity 255/190 and the companion tells presses apart by number: the
+    # second station's press under a number the journal holds for the first's is denied as
+    # BAD_SEQUENCE and reissued under a new number by lfc.station, so both presses are journaled
+    system.sitl()
+    comp = system.start("companion", ["companion", "--vehicle", f"udpin:127.0.0.1:{system.vport}", "--gcs",
+                                      f"udpin:127.0.0.1:{system.gport}", "--state", str(system.state),
+                                      "--autostart", "--exit-on-done", "--max-flights", "2"])
+    a = Station(f"udpout:127.0.0.1:{system.gport}", seq_base=700)
+    b = Station(f"udpout:127.0.0.1:{system.gport}", seq_base=700)
+
+    def until(cond, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            a.poll(0.01)
+            b.poll(0.01)
+            if cond():
+                return True
+        return False
+
+    try:
+        assert until(lambda: a.view.state == pr.State.FLYING, 60), log_tail(comp)
+        flight = a.view.flight
+        sa = a.press(3, 1.0, flight)
+        assert until(lambda: a.answered, 3) and a.answered[0][1].result == pr.ACCEPTED
+        sb = b.press(4, 1.5, flight)
+        assert sb == sa
+        assert until(lambda: b.answered, 5), (b.reissued, b.pending)
+        (seq, ack), = b.answered
+        assert seq == sb and ack.result == pr.ACCEPTED and b.reissued == 1 and ack.result_param2 != sa
+        assert until(lambda: comp.poll() is not None, 120), log_tail(comp)
+    finally:
+        a.close()
+        b.close()
+    rows = system.db().execute("SELECT seq, key, t_s FROM presses WHERE flight = ? ORDER BY t_s", (flight,)).fetchall()
+    assert [(k, t) for _, k, t in rows] == [(3, 1.0), (4, 1.5)] and rows[0][0] == sa and rows[1][0] != sa
+
+
 def test_that_with_signing_unsigned_presses_are_dropped_and_signed_ones_accepted(system, tmp_path):
     key = bytes(range(32))
     key_file = tmp_path / "key"
