@@ -41,7 +41,7 @@ from companion import protocol as pr
 from companion.announce import SEV_NOTICE, Announcer
 from companion.corrections import StationInput
 from companion.link import Endpoint, LinkError, companion_heartbeat, load_signing_key
-from companion.offboard import Streamer
+from companion.offboard import Streamer, ground_fence
 from companion.store import Store, StoreError
 from companion.teaching_loop import TeachingLoop
 from companion.update import Update
@@ -66,7 +66,7 @@ class Daemon:
         self.gcs = Endpoint(args.gcs, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="gcs", signing_key=signing_key)
         self.streamer = Streamer(self.vehicle, VEHICLE_SYS_ID, VEHICLE_COMP_ID,
                                  fence=(session.planner.region_lo_m, session.planner.region_hi_m),
-                                 ground_fence=(scenario.region_lo_m, scenario.region_hi_m))
+                                 ground_fence=ground_fence(scenario.region_lo_m))
         self.stop = threading.Event()
         self.t_start = time.monotonic()
         self.counters: collections.Counter = collections.Counter()  # what was dropped, by reason

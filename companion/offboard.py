@@ -197,6 +197,13 @@ def fence_setpoint(sp: Setpoint, lo_enu_m, hi_enu_m) -> Setpoint:
     return Setpoint(sp.t_s, tuple(clamped), tuple(vel), tuple(acc), sp.yaw_enu_rad)
 
 
+def ground_fence(region_lo_enu_m) -> tuple[np.ndarray, np.ndarray]:
+    """The fence of the references marked ground_ok (they start where the vehicle is: holds there,
+    the take-off): no lower than the region's floor, otherwise open. A hold where the vehicle is
+    commands no motion; clamped towards the region it would, once the pilot switched to OFFBOARD."""
+    return np.array([-np.inf, -np.inf, float(region_lo_enu_m[2])]), np.full(3, np.inf)
+
+
 @dataclass(frozen=True)
 class VehicleSnapshot:
     """What the companion last heard from the vehicle (immutable; replaced whole)."""

@@ -46,6 +46,9 @@ STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (P
 HANDSHAKE_TRIES = 3  # answers TEMPORARILY_REJECTED before a handshake command counts as refused
 SETTLE_TOL_M = 0.5
 START_TOL_M = 1.5  # a flight starts only this close to the scenario's start (its plan's x_0)
+# the companion takes a vehicle over only this close to the scenario region (its box, ground up): one
+# further off (a wrong local origin, a vehicle flown away) is refused, not flown back by a long spline
+MAX_TAKEOVER_OUTSIDE_M = 30.0
 
 
 log = logging.getLogger("lfc.companion")
@@ -350,7 +353,12 @@ class TeachingLoop:
         while not self.vehicle.alive():
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
-        self.streamer.set_reference(hold(self.vehicle.snapshot.pos_enu_m, ground_ok=True))  # on the ground: stays there
+        here = np.asarray(self.vehicle.snapshot.pos_enu_m, dtype=float)
+        lo, hi = self.scenario.region_lo_m, self.scenario.region_hi_m
+        outside_m = float(np.linalg.norm(np.maximum(lo - here, 0.0) + np.maximum(here - hi, 0.0)))
+        if outside_m > MAX_TAKEOVER_OUTSIDE_M:  # before any setpoint, mode or arm command
+            raise HandshakeRefused(f"vehicle {outside_m:.0f} m off the region")
+        self.streamer.set_reference(hold(here, ground_ok=True))  # on the ground: stays there
         self._warm_up()
         vs = self.vehicle.status
         if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:

@@ -277,6 +277,35 @@ def test_that_the_handshake_asks_again_only_while_px4_rejects_it_temporarily(dae
     assert any(t.startswith(f"{outcome}: start retries") for t in _texts(station))
 
 
+@pytest.mark.parametrize("pos_enu_m, refused", [((9000.0, 0.0, 5.0), True), ((-16.0, 0.0, -80.0), True),
+                                               ((40.0, 0.0, 0.0), False)])
+def test_that_the_handshake_refuses_a_vehicle_far_off_the_region_before_sending_it_anything(
+        daemon_and_station, pos_enu_m, refused):
+    # a vehicle 9 km away (a wrong local origin) was armed and flown back by a spline of 40,000 samples
+    from companion.link import mavlink
+    from companion.offboard import VehicleSnapshot
+    from companion.vehicle import HandshakeRefused, VehicleStatus
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    sent, references = [], []
+    vehicle.command = lambda command, *p, **kw: sent.append(command) or pr.ACCEPTED
+    loop.streamer.set_reference = references.append
+    vehicle.snapshot = VehicleSnapshot(9000, pos_enu_m, (0.0, 0.0, 0.0), time.monotonic() + 60)
+    vehicle.status = VehicleStatus(False, 0x00030000, 1, time.monotonic())
+    loop.wait_vehicle = lambda *a, **kw: True
+    if not refused:  # 24 m beyond the region's x wall: taken over, flown to the start clear of the gates
+        loop.handshake()
+        assert sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert references[-1].label == "takeoff"
+        return
+    with pytest.raises(HandshakeRefused, match="m off the region") as err:
+        loop.handshake()
+    assert sent == [] and references == []
+    assert loop.on_pilot_override(err.value, 1) == 1
+    assert any("off the region: start retries" in t for t in _texts(station))
+
+
 def _restarted(daemon, store=None):
     """A second daemon on the journal (default: the same one), as after a restart: a fresh
     session, planner and OSQP."""

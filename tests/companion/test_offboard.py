@@ -5,8 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from companion.offboard import (Setpoint, Streamer, VehicleSnapshot, enu_to_ned, fence_setpoint, hold, min_jerk_path,
-                                ned_to_enu, path_clear_of_frames, return_waypoints, setpoint_message, yaw_enu_to_ned)
+from companion.offboard import (Setpoint, Streamer, VehicleSnapshot, enu_to_ned, fence_setpoint, ground_fence, hold,
+                                min_jerk_path, ned_to_enu, path_clear_of_frames, return_waypoints, setpoint_message, yaw_enu_to_ned)
 from companion.scenario import load_scenario
 
 
@@ -73,8 +73,7 @@ def test_that_a_take_off_and_a_hold_on_the_ground_are_not_lifted_to_the_fences_f
     # the flight box keeps 1.5 m above the ground; a vehicle on the ground (or held low after a pilot
     # took over) would otherwise be commanded 1.5 m up the moment it is armed in OFFBOARD
     flight_box = (np.array([-16.0, -16.0, 1.5]), np.array([16.0, 16.0, 18.5]))
-    region = (np.array([-16.0, -16.0, 0.0]), np.array([16.0, 16.0, 20.0]))
-    streamer = Streamer(_Sent(), fence=flight_box, ground_fence=region)
+    streamer = Streamer(_Sent(), fence=flight_box, ground_fence=ground_fence(np.array([-16.0, -16.0, 0.0])))
     streamer.start()
     try:
         assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, 0.1), ground_ok=True), 0.1) == pytest.approx(0.1)
@@ -82,6 +81,11 @@ def test_that_a_take_off_and_a_hold_on_the_ground_are_not_lifted_to_the_fences_f
         assert _streamed_z_enu_m(streamer, takeoff, 0.1) == pytest.approx(0.1)
         assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, 0.1)), 0.1) == pytest.approx(1.5)  # any other reference
         assert _streamed_z_enu_m(streamer, hold((0.0, 0.0, -3.0), ground_ok=True), 0.1) == pytest.approx(0.0)
+        # a hold where the vehicle is, beyond the region (the pilot flew it there): held there, not
+        # clamped to the wall, which would fly it back once the pilot switched to OFFBOARD
+        far = hold((900.0, 0.0, 25.0), ground_ok=True)
+        assert _streamed_z_enu_m(streamer, far, 25.0) == pytest.approx(25.0)
+        assert streamer.vehicle.messages[-1].y == pytest.approx(900.0)  # NED y is ENU x
         assert streamer.fenced == 2
     finally:
         streamer.stop()
