@@ -212,3 +212,32 @@ def test_that_a_pilot_override_mid_flight_wins_and_only_the_operators_start_flie
         st.close()
     assert comp.returncode in (0, 1), log_tail(comp)
     assert len(_events(db, "handshake")) == 2 and len(_events(db, "resume_after_override")) == 1
+
+
+def test_that_a_vehicle_far_off_the_region_is_refused_and_never_armed(system):
+    # a vehicle 184 m beyond the region (here: the simulator's home there; on a real drone a wrong local
+    # origin) is not taken over: no OFFBOARD, no arming, the station told why and asked to start again
+    system.start("sitl", ["sitl", "--speed", "2", "--home-enu", "200", "0", "0",
+                          "--mavlink", f"udpout:127.0.0.1:{system.vport}"])
+    comp = system.companion()
+    st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=900)
+    armed = []
+
+    def on_msg(msg):
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            armed.append(bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
+
+    try:
+        assert _until(st, lambda: st.view.state == pr.State.OVERRIDDEN, 60, on_msg), log_tail(comp)
+        assert _until(st, lambda: any("off the region" in t for t in st.texts), 5, on_msg), st.texts
+        _until(st, lambda: False, 3.0, on_msg)  # it stays so
+        assert st.view.state == pr.State.OVERRIDDEN and comp.poll() is None
+        assert armed and not any(armed), "the companion armed a vehicle it refused"
+        assert st.positions and _enu(st.positions[-1])[0] > 150  # still where it was
+    finally:
+        st.close()
+    comp.send_signal(signal.SIGINT)
+    comp.wait(20)
+    db = system.db()
+    assert [t for t in _events(db, "handshake_refused")][0].startswith("vehicle 184 m off the region")
+    assert _events(db, "handshake") == []
