@@ -43,7 +43,7 @@ from companion.corrections import StationInput
 from companion.link import Endpoint, LinkError, companion_heartbeat, load_signing_key
 from companion.offboard import Streamer, ground_fence
 from companion.store import Store, StoreError
-from companion.teaching_loop import TeachingLoop
+from companion.teaching_loop import MAX_TAKEOVER_OUTSIDE_M, TeachingLoop
 from companion.update import Update
 from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
@@ -151,6 +151,16 @@ class Daemon:
         self.store.close()
 
 
+def _distance_m(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 <= v <= 10_000):
+        raise argparse.ArgumentTypeError(f"must be a distance in [0, 10000] m: {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line of `lfc companion` (see the module docstring)."""
     p = argparse.ArgumentParser(prog="lfc companion", description=__doc__.split("\n\n")[0])
@@ -170,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what must pass the gate check to end the session")
     p.add_argument("--exit-on-done", action="store_true", help="exit when the session is done (0 on success)")
     p.add_argument("--no-gcs-required", action="store_true", help="fly on without a station heartbeat")
+    p.add_argument("--max-takeover-m", type=_distance_m, default=MAX_TAKEOVER_OUTSIDE_M, metavar="M",
+                   help="refuse a vehicle further than this off the scenario region at the handshake "
+                        f"(default {MAX_TAKEOVER_OUTSIDE_M:g}; a launch site beside the region needs more)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 

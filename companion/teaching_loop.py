@@ -356,7 +356,7 @@ class TeachingLoop:
         here = np.asarray(self.vehicle.snapshot.pos_enu_m, dtype=float)
         lo, hi = self.scenario.region_lo_m, self.scenario.region_hi_m
         outside_m = float(np.linalg.norm(np.maximum(lo - here, 0.0) + np.maximum(here - hi, 0.0)))
-        if outside_m > MAX_TAKEOVER_OUTSIDE_M:  # before any setpoint, mode or arm command
+        if outside_m > self.args.max_takeover_m:  # before anything is sent to the vehicle
             raise HandshakeRefused(f"vehicle {outside_m:.0f} m off the region")
         self.streamer.set_reference(hold(here, ground_ok=True))  # on the ground: stays there
         self._warm_up()

@@ -50,6 +50,16 @@ def test_that_a_bad_filter_model_stops_the_daemon_with_exit_2(tmp_path):
     assert r.returncode == 2 and "filter" in r.stderr and "--filter off" in r.stderr
 
 
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "far"])
+def test_that_a_bad_takeover_distance_is_refused_with_exit_2(value):
+    from companion.daemon import build_parser
+
+    with pytest.raises(SystemExit) as exit_:
+        build_parser().parse_args(["--max-takeover-m", value])
+    assert exit_.value.code == 2
+    assert build_parser().parse_args(["--max-takeover-m", "120"]).max_takeover_m == 120.0
+
+
 def test_that_the_daemon_does_not_import_torch_or_matplotlib():
     code = ("import sys, companion.daemon, companion.link, companion.offboard, companion.store; "
             "print(any(m in sys.modules for m in ('torch', 'matplotlib', 'training')))")
@@ -298,6 +308,9 @@ def test_that_the_handshake_refuses_a_vehicle_far_off_the_region_before_sending_
         loop.handshake()
         assert sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
         assert references[-1].label == "takeoff"
+        loop.args.max_takeover_m = 20.0  # --max-takeover-m 20: now too far
+        with pytest.raises(HandshakeRefused, match="24 m off the region"):
+            loop.handshake()
         return
     with pytest.raises(HandshakeRefused, match="m off the region") as err:
         loop.handshake()
