@@ -90,8 +90,8 @@ class Reference:
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and dt_s > 0 and math.isfinite(t0_s)):
             raise ValueError("Reference: non-finite samples")
         self.t0_s, self.dt_s, self.label = float(t0_s), float(dt_s), label
-        # True for a reference that may run below the flight box's floor margin, down to the region's
-        # floor (the ground): a take-off from the ground, a hold where the vehicle already is
+        # True for a reference that starts where the vehicle is (a take-off, a hold there): the streamer
+        # fences it with its ground_fence (only above the region's floor), not the flight box
         self.ground_ok = bool(ground_ok)
         self.duration_s = dt_s * (len(pos) - 1)
         self._spline = CubicSpline(t0_s + dt_s * np.arange(len(pos)), pos, bc_type=((1, vel[0]), (1, vel[-1])))
@@ -220,8 +220,8 @@ class Streamer(threading.Thread):
     def __init__(self, vehicle: Endpoint, target_system: int = 1, target_component: int = 1,
                  fence: tuple | None = None, ground_fence: tuple | None = None) -> None:
         """fence: the (lo, hi) ENU box every setpoint is clipped to; ground_fence: the box for the
-        references marked ground_ok (take-off, holds where the vehicle is), e.g. the region down to
-        its floor where the fence keeps a margin above the ground; None: the fence."""
+        references marked ground_ok (take-off, holds where the vehicle is), e.g. `ground_fence`:
+        only above the region's floor, where the fence keeps a margin above it; None: the fence."""
         super().__init__(name="setpoint-streamer", daemon=True)
         self.vehicle = vehicle
         self.target = (target_system, target_component)

@@ -221,6 +221,9 @@ class GcsView:
     texts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXT_LINES))
     notice: str = ""
     changed: bool = True
+    # the number a press was sent under -> the number the tool knows it by (Station.origin_of: a
+    # press reissued under a new number keeps its line)
+    origin_of: object = field(default=lambda seq: seq, repr=False)
 
     # --- input ----------------------------------------------------------------------
     def on_message(self, msg, wall_s: float) -> None:
@@ -251,7 +254,7 @@ class GcsView:
             self.changed |= int(value) != self.drops
             self.drops = int(value)
         elif name == "verdict":
-            line = self.presses.get(abs(int(value)))
+            line = self.presses.get(self.origin_of(abs(int(value))))
             if line is not None:
                 line.verdict = "kept" if value > 0 else "filtered out"
                 self.changed = True
@@ -272,7 +275,7 @@ class GcsView:
         else:
             status = f"result {result}"
         if msg.command == pr.MAV_CMD_USER_1:
-            line = self.presses.get(int(msg.result_param2))
+            line = self.presses.get(self.origin_of(int(msg.result_param2)))
             if line is not None:
                 line.status = status
         elif msg.command == pr.MAV_CMD_USER_2:
@@ -291,9 +294,11 @@ class GcsView:
         self.changed = True
 
     def on_press_resent(self, seq: int, tries: int) -> None:
+        """The station still waits for the press's answer (an ACK it did not take as the answer,
+        e.g. the denial that made it reissue the press, leaves it "sent")."""
         line = self.presses.get(seq)
-        if line is not None and line.tries != tries:
-            line.tries = tries
+        if line is not None and (line.tries != tries or line.status != "sent"):
+            line.tries, line.status = tries, "sent"
             self.changed = True
 
     def on_press_given_up(self, seq: int) -> None:
@@ -380,7 +385,7 @@ class Gcs:
     def __init__(self, station, url: str, stay: bool = False) -> None:
         self.station = station
         self.stay = stay
-        self.view = GcsView(url=url)
+        self.view = GcsView(url=url, origin_of=station.origin_of)
         self.clock = VehicleClock()
         self.done_wall: float | None = None
 
@@ -402,7 +407,7 @@ class Gcs:
 
     def poll(self, wall_s: float) -> None:
         """Receive and resend (lfc.station), and take what came into the view."""
-        before = set(self.station.pending)
+        before = {p.origin for p in self.station.pending.values()}
         for msg in self.station.poll(0.0):
             if msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                 stamp = getattr(msg, "time_boot_ms", None)
@@ -413,11 +418,11 @@ class Gcs:
         self.station.texts.clear()
         answered = {seq for seq, _ in self.station.answered}
         self.station.answered.clear()
-        for seq in before - set(self.station.pending):
+        for seq in before - {p.origin for p in self.station.pending.values()}:
             if seq not in answered:
                 self.view.on_press_given_up(seq)
-        for seq, p in self.station.pending.items():
-            self.view.on_press_resent(seq, p.tries)
+        for p in self.station.pending.values():
+            self.view.on_press_resent(p.origin, p.tries)
         if self.view.companion.state == pr.State.DONE and self.done_wall is None:
             self.done_wall = wall_s
             self.view.say("session done" + ("" if self.stay else ": leaving"))

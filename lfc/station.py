@@ -117,6 +117,7 @@ class Station:
         # (seq, COMMAND_ACK) of this station's presses resolved since the last drain (the user drains)
         self.answered: collections.deque = collections.deque(maxlen=MAX_ACKS)
         self.control_acks: collections.deque = collections.deque(maxlen=MAX_CONTROL_ACKS)
+        self._origins: collections.OrderedDict[int, int] = collections.OrderedDict()  # reissued: new -> first
         self.texts: list[str] = []  # STATUSTEXT lines, the newest MAX_TEXTS
         self.positions: list = []  # LOCAL_POSITION_NED messages since the last drain
         self.sent = self.acked = self.denied = self.given_up = self.reissued = 0
@@ -228,6 +229,10 @@ class Station:
         return mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0, float(key),
                                                     float(seq), float(t_s), float(flight), 0.0, 0.0, 0.0)
 
+    def origin_of(self, seq: int) -> int:
+        """The number `press` returned for the press sent under `seq` (itself unless reissued)."""
+        return self._origins.get(seq, seq)
+
     def _reissue(self, p: Pending) -> None:
         """The companion holds another press under p's number: send p again under a new one."""
         self.seq = (self.seq + self._rng.randrange(*REISSUE_JUMP)) % pr.MAX_SEQ
@@ -236,6 +241,9 @@ class Station:
         msg = self._press_message(seq, old.param1, old.param3, old.param4)
         self.ep.send(msg)
         self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=p.origin, reissues=p.reissues + 1)
+        self._origins[seq] = p.origin  # the companion's verdict for it will name seq
+        while len(self._origins) > MAX_ACKS:
+            self._origins.popitem(last=False)
         self.reissued += 1
 
     def control(self, action: pr.Action) -> None:

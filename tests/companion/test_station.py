@@ -98,6 +98,30 @@ def test_that_a_press_whose_number_the_companion_holds_for_another_press_is_sent
     assert st.reissued == 1 and st.denied == 1 and [s for s, _ in st.answered][-1] == other
 
 
+def test_that_gcs_keeps_one_line_for_a_reissued_press_with_its_answer_and_verdict(station_and_peer):
+    st, open_peer = station_and_peer
+    gcs = Gcs(st, "test")
+    companion = open_peer()
+    gcs.handle(Press(Key.W), time.monotonic())
+    (seq,) = st.pending
+    companion.send(_deny(seq, pr.DenyReason.BAD_SEQUENCE))
+
+    def poll_until(cond, timeout_s=2.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not cond():
+            gcs.poll(time.monotonic())
+            time.sleep(0.01)
+        return cond()
+
+    assert poll_until(lambda: seq not in st.pending and st.pending)
+    (new,) = st.pending
+    assert gcs.view.presses[seq].status == "sent" and list(gcs.view.presses) == [seq]
+    companion.send(_ack(new))
+    companion.send(mavlink.MAVLink_named_value_float_message(0, b"verdict", float(new)))
+    assert poll_until(lambda: gcs.view.presses[seq].verdict == "kept")
+    assert gcs.view.presses[seq].status == "ACCEPTED" and list(gcs.view.presses) == [seq]
+
+
 def test_that_stations_started_together_do_not_count_alike():
     a, b = Station("udpin:127.0.0.1:0"), Station("udpin:127.0.0.1:0")
     try:
