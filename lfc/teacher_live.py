@@ -68,11 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     per_flight: dict[int, int] = {}
     rc = 1
 
-    acked_seqs: set[int] = set()  # this station's presses the companion accepted
+    acked_seqs: set[int] = set()  # this station's presses the companion accepted, by their journal numbers
 
     def poll():
         station.poll(0.02)
-        acked_seqs.update(seq for seq, ack in station.answered if ack.result == pr.ACCEPTED)
+        # the number in the ACK: the journal's, also for a press reissued under a new one
+        acked_seqs.update(int(ack.result_param2) for _, ack in station.answered if ack.result == pr.ACCEPTED)
         station.answered.clear()
         station.texts.clear()  # not shown here
 
