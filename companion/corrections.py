@@ -126,8 +126,12 @@ class StationInput:
         else:
             self.counters["gcs_wrong_target"] += 1
 
-    def _ack(self, msg, result: int, reason: pr.DenyReason = pr.DenyReason.NONE, seq: int = -1) -> None:
-        self.gcs.send(command_ack(msg.command, result, int(reason), seq, msg.get_srcSystem(), msg.get_srcComponent()))
+    def _ack(self, msg, result: int, reason: pr.DenyReason = pr.DenyReason.NONE, seq: int = -1,
+             key: int = 0) -> None:
+        """COMMAND_ACK to the sender: `progress` is the deny reason, or for an accepted press its key
+        (the stations share one identity and all hear it: a station takes it only for its own key)."""
+        progress = int(key) if result == pr.ACCEPTED else int(reason)
+        self.gcs.send(command_ack(msg.command, result, progress, seq, msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _on_command(self, msg) -> None:
         if msg.command == pr.MAV_CMD_USER_1:
@@ -162,7 +166,7 @@ class StationInput:
                         return
                     # a resend: acknowledged again, counted once
                     self.stats["press_resends"] += 1
-                    self._ack(msg, pr.ACCEPTED, seq=req.seq)
+                    self._ack(msg, pr.ACCEPTED, seq=req.seq, key=int(req.key))
                     return
                 w = self.window
                 if not w.open:
@@ -192,7 +196,7 @@ class StationInput:
             self._deny(msg, pr.Denied(pr.DenyReason.STORE_FAILED, "journal write failed", req.seq))
             return
         self.stats["presses_received"] += 1
-        self._ack(msg, pr.ACCEPTED, seq=req.seq)
+        self._ack(msg, pr.ACCEPTED, seq=req.seq, key=int(req.key))
 
     def _on_control(self, msg) -> None:
         req = pr.parse_control(msg.param1)

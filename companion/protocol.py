@@ -11,8 +11,9 @@ Nothing here touches a socket; `companion.link` does the wire, `companion.daemon
     COMMAND_LONG MAV_CMD_USER_2 (31011) -> companion: session control
         param1 1 start, 2 undo the last correction, 3 reset to Omega_0, 4 finish, 5 abort
         (start also resumes after a pilot override or a refused handshake: State.OVERRIDDEN)
-    COMMAND_ACK: result ACCEPTED (0) once journaled, DENIED (2) with `progress` = a
-        DenyReason code, UNSUPPORTED (3) for other commands; result_param2 echoes param2.
+    COMMAND_ACK: result ACCEPTED (0) once journaled (`progress` = the press's key code, 0 for
+        an action), DENIED (2) with `progress` = a DenyReason code, UNSUPPORTED (3) for other
+        commands; result_param2 echoes param2.
 """
 from __future__ import annotations
 

@@ -4,7 +4,8 @@ the companion's published state, presses sent with sequence numbers and resent u
 acknowledged. Every station is 255/190, so the companion tells presses apart by their numbers:
 a station starts at a random one, and a press denied as BAD_SEQUENCE (the number is journaled
 for another station's press) is sent again under a new number (`reissued`), at most
-MAX_REISSUES times; `answered` reports it under the number `press` returned.
+MAX_REISSUES times; `answered` reports it under the number `press` returned. An ACCEPTED names
+the press's key in `progress`: one for another key is another station's press, not taken.
 
 What a sender can make the station keep is bounded: the newest MAX_TEXTS STATUSTEXT lines, the
 newest MAX_ACKS COMMAND_ACKs. An ACK resolves a press only if it answers a sequence number this
@@ -197,6 +198,9 @@ class Station:
             self.acks.popitem(last=False)
         if seq not in self.pending:  # not this station's, or already answered / given up
             self.acks_ignored += 1
+            return
+        if msg.result == pr.ACCEPTED and msg.progress not in (0, int(self.pending[seq].msg.param1)):
+            self.acks_ignored += 1  # another station's press under the same number (another key)
             return
         p = self.pending.pop(seq)
         if (msg.result == pr.DENIED and msg.progress == int(pr.DenyReason.BAD_SEQUENCE)

@@ -513,7 +513,7 @@ def test_that_a_sequence_number_reused_for_another_key_is_denied_not_acknowledge
     _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.UP), 7, 2.0, 0)
     _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, 2.0, 0)  # a true resend: acknowledged again
     acks = _acks(station)
-    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, 0)]
+    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, int(Key.W))]
     assert [p.key for p in daemon.store.presses(flight=1)] == [int(Key.W)]
 
 
@@ -525,7 +525,7 @@ def test_that_a_sequence_number_reused_for_the_same_key_at_another_time_is_anoth
     _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, 3.5, 0)
     _from_station(daemon, pr.MAV_CMD_USER_1, int(Key.W), 7, math.nan, 0)  # no time given: a resend
     acks = _acks(station)
-    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, 0)]
+    assert [(a.result, a.progress) for a in acks] == [(pr.DENIED, pr.DenyReason.BAD_SEQUENCE), (pr.ACCEPTED, int(Key.W))]
     assert [(p.key, p.t_s) for p in daemon.store.presses(flight=1)] == [(int(Key.W), 2.0)]
 
 

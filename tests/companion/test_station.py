@@ -122,6 +122,20 @@ def test_that_gcs_keeps_one_line_for_a_reissued_press_with_its_answer_and_verdic
     assert gcs.view.presses[seq].status == "ACCEPTED" and list(gcs.view.presses) == [seq]
 
 
+def test_that_an_accepted_ack_naming_another_key_is_another_stations_press(station_and_peer):
+    # all stations hear every ACK: one for another station's press under the same number (another
+    # key) must not resolve this station's, which would then never learn its own press's fate
+    st, open_peer = station_and_peer
+    companion = open_peer()
+    seq = st.press(3, 1.0, 1)
+    companion.send(command_ack(pr.MAV_CMD_USER_1, pr.ACCEPTED, 4, seq, pr.GCS_SYS_ID, 190))
+    _settle(st)
+    assert seq in st.pending and st.acked == 0 and st.acks_ignored == 1
+    companion.send(command_ack(pr.MAV_CMD_USER_1, pr.ACCEPTED, 3, seq, pr.GCS_SYS_ID, 190))
+    assert _poll_until(st, lambda: seq not in st.pending)
+    assert st.acked == 1 and [s for s, _ in st.answered] == [seq]
+
+
 def test_that_stations_started_together_do_not_count_alike():
     a, b = Station("udpin:127.0.0.1:0"), Station("udpin:127.0.0.1:0")
     try:
