@@ -354,8 +354,7 @@ class TeachingLoop:
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
         here = np.asarray(self.vehicle.snapshot.pos_enu_m, dtype=float)
-        lo, hi = self.scenario.region_lo_m, self.scenario.region_hi_m
-        outside_m = float(np.linalg.norm(np.maximum(lo - here, 0.0) + np.maximum(here - hi, 0.0)))
+        outside_m = float(np.linalg.norm(here - np.clip(here, self.scenario.region_lo_m, self.scenario.region_hi_m)))
         if outside_m > self.args.max_takeover_m:  # before anything is sent to the vehicle
             raise HandshakeRefused(f"vehicle {outside_m:.0f} m off the region")
         self.streamer.set_reference(hold(here, ground_ok=True))  # on the ground: stays there

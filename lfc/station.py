@@ -199,10 +199,11 @@ class Station:
         if seq not in self.pending:  # not this station's, or already answered / given up
             self.acks_ignored += 1
             return
-        if msg.result == pr.ACCEPTED and msg.progress not in (0, int(self.pending[seq].msg.param1)):
+        p = self.pending[seq]
+        if msg.result == pr.ACCEPTED and msg.progress not in (0, int(p.msg.param1)):
             self.acks_ignored += 1  # another station's press under the same number (another key)
             return
-        p = self.pending.pop(seq)
+        del self.pending[seq]
         if (msg.result == pr.DENIED and msg.progress == int(pr.DenyReason.BAD_SEQUENCE)
                 and p.reissues < MAX_REISSUES):
             self._reissue(p)
@@ -216,22 +217,20 @@ class Station:
     def press(self, key: int, t_s: float = math.nan, flight: int = 0) -> int:
         """Send a key press (resent until acknowledged); returns its sequence number (the one its
         entry in `answered` carries, also if it had to be reissued under another)."""
-        seq = self._next_seq()
-        msg = self._press_message(seq, key, t_s, flight)
-        self.ep.send(msg)
-        self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=seq)
+        seq = self._issue(key, t_s, flight)
         self.sent += 1
         return seq
 
-    def _next_seq(self) -> int:
+    def _issue(self, key, t_s, flight, origin: int | None = None, reissues: int = 0) -> int:
+        """Send the press under the next number and keep it pending; returns that number."""
         seq = self.seq
         self.seq = self.seq + 1 if self.seq + 1 < pr.MAX_SEQ else 1
+        msg = mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0, float(key),
+                                                   float(seq), float(t_s), float(flight), 0.0, 0.0, 0.0)
+        self.ep.send(msg)
+        self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=seq if origin is None else origin,
+                                    reissues=reissues)
         return seq
-
-    @staticmethod
-    def _press_message(seq: int, key, t_s, flight):
-        return mavlink.MAVLink_command_long_message(1, pr.COMPANION_COMP_ID, pr.MAV_CMD_USER_1, 0, float(key),
-                                                    float(seq), float(t_s), float(flight), 0.0, 0.0, 0.0)
 
     def origin_of(self, seq: int) -> int:
         """The number `press` returned for the press sent under `seq` (itself unless reissued)."""
@@ -240,11 +239,7 @@ class Station:
     def _reissue(self, p: Pending) -> None:
         """The companion holds another press under p's number: send p again under a new one."""
         self.seq = (self.seq + self._rng.randrange(*REISSUE_JUMP)) % pr.MAX_SEQ
-        seq = self._next_seq()
-        old = p.msg
-        msg = self._press_message(seq, old.param1, old.param3, old.param4)
-        self.ep.send(msg)
-        self.pending[seq] = Pending(seq, msg, time.monotonic(), origin=p.origin, reissues=p.reissues + 1)
+        seq = self._issue(p.msg.param1, p.msg.param3, p.msg.param4, p.origin, p.reissues + 1)
         self._origins[seq] = p.origin  # the companion's verdict for it will name seq
         while len(self._origins) > MAX_ACKS:
             self._origins.popitem(last=False)
