@@ -47,6 +47,8 @@ from companion.teaching_loop import MAX_TAKEOVER_OUTSIDE_M, TeachingLoop
 from companion.update import Update
 from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
+MAX_FLIGHTS = 10_000  # --max-flights' upper bound (lfc demo checks it too, before starting anything)
+
 log = logging.getLogger("lfc.companion")
 TRACK_SLACK_S = 30.0  # flown positions kept beyond a flight's duration (its lead, grace and slow telemetry)
 
@@ -62,7 +64,7 @@ class Daemon:
         self.filter = correction_filter
         self.store = store
         self.vehicle = Endpoint(args.vehicle, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="vehicle",
-                                signing_key=vehicle_signing_key)
+                                signing_key=vehicle_signing_key, peer_systems=frozenset({VEHICLE_SYS_ID}))
         self.gcs = Endpoint(args.gcs, VEHICLE_SYS_ID, pr.COMPANION_COMP_ID, name="gcs", signing_key=signing_key)
         self.streamer = Streamer(self.vehicle, VEHICLE_SYS_ID, VEHICLE_COMP_ID,
                                  fence=(session.planner.region_lo_m, session.planner.region_hi_m),
@@ -197,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     from companion.scenario import ScenarioError, load_scenario
     from companion.session import TeachingSession
 
-    if not 1 <= args.max_flights <= 10_000:
-        print("lfc companion: error: --max-flights must be in 1..10000", file=sys.stderr)
+    if not 1 <= args.max_flights <= MAX_FLIGHTS:
+        print(f"lfc companion: error: --max-flights must be in 1..{MAX_FLIGHTS}", file=sys.stderr)
         return 2
     try:
         correction_filter = (CorrectionFilter.load(args.filter_model or DEFAULT_MODEL_PATH) if args.filter == "on"

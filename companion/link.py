@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 PEER_TIMEOUT_S = 10.0  # a silent peer is no longer sent to after this long (wall)
 MAX_PEERS = 4
+PEER_EVICT_S = 1.0  # a new sender takes a full peer list's slot only from a peer silent this long (monotonic)
 MAX_RATE_SOURCES = 16  # senders with their own rate limit
 MAX_DATAGRAM = 65535
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
@@ -157,8 +158,12 @@ class Endpoint:
     """One UDP MAVLink endpoint: parse datagrams, send (signed) messages, forward raw frames."""
 
     def __init__(self, url: str, src_system: int, src_component: int, *, name: str = "link",
-                 signing_key: bytes | None = None, link_id: int = 0, accept_unsigned: bool = False) -> None:
+                 signing_key: bytes | None = None, link_id: int = 0, accept_unsigned: bool = False,
+                 peer_systems: frozenset[int] | None = None) -> None:
+        """`peer_systems`: a sender becomes a peer (is sent to) only for a message from one of these
+        MAVLink systems (the vehicle link: the autopilot's; None: any sender of a good message)."""
         kind, host, port = parse_url(url)
+        self.peer_systems = peer_systems
         self.url, self.name = url, name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -249,7 +254,6 @@ class Endpoint:
         if not ready:
             return []
         out = []
-        now = time.monotonic()
         for _ in range(256):
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
@@ -260,14 +264,24 @@ class Endpoint:
             msgs = self.parse(data)
             if not msgs:  # junk (or badly signed) from many ports must not push real peers out
                 continue
-            with self._peers_lock:
-                if addr not in self.peers and len(self.peers) >= MAX_PEERS:
-                    del self.peers[min(self.peers, key=self.peers.get)]
-                self.peers[addr] = now
+            if self.peer_systems is None or any(m.get_srcSystem() in self.peer_systems for m in msgs):
+                self._heard(addr, time.monotonic())  # each datagram's own time: a batch of senders must not tie
             for msg in msgs:
                 msg.src_addr = addr  # who sent it (per-sender rate limits)
                 out.append(msg)
         return out
+
+    def _heard(self, addr: tuple[str, int], now: float) -> None:
+        """Note a peer. A full list takes a new sender only in place of a peer silent for PEER_EVICT_S:
+        a flood of good messages from many ports must not push out a peer that is talking."""
+        with self._peers_lock:
+            if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+                oldest = min(self.peers, key=self.peers.get)
+                if now - self.peers[oldest] < PEER_EVICT_S:
+                    self.counters["rx_peer_refused_full"] += 1
+                    return
+                del self.peers[oldest]
+            self.peers[addr] = now
 
     def parse(self, data: bytes) -> list:
         """Good messages of one datagram; everything else counted by reason."""

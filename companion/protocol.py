@@ -25,6 +25,7 @@ from companion.keys import Key
 
 MAV_CMD_USER_1 = 31010  # a key press
 MAV_CMD_USER_2 = 31011  # session control
+COMPANION_SYS_ID = 1  # the companion speaks as a component of the vehicle's system (PX4's MAV_SYS_ID)
 COMPANION_COMP_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 GCS_SYS_ID = 255
 MAX_SEQ = 1 << 24  # sequence numbers travel in a float32: exact below 2**24

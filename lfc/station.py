@@ -103,7 +103,8 @@ class Station:
 
     def __init__(self, url: str, signing_key: bytes | None = None, seq_base: int | None = None) -> None:
         self.ep = Endpoint(url, pr.GCS_SYS_ID, mavlink.MAV_COMP_ID_MISSIONPLANNER, name="station",
-                           signing_key=signing_key, link_id=1, accept_unsigned=True)
+                           signing_key=signing_key, link_id=1, accept_unsigned=True,
+                           peer_systems=frozenset({pr.COMPANION_SYS_ID}))
         self.signing = signing_key is not None
         self.view = CompanionView()
         # a random first number: two stations share one identity (255/190) and the companion tells presses

@@ -140,6 +140,60 @@ def test_that_junk_from_many_ports_does_not_push_a_peer_out():
             s.close()
 
 
+def test_that_good_messages_from_many_ports_do_not_push_a_talking_peer_out():
+    # found in review: a batch of valid heartbeats from MAX_PEERS new ports shared one receive time
+    # with the real peer and evicted it (the vehicle then missed its setpoint stream and failed safe)
+    from companion.link import MAX_PEERS, PEER_EVICT_S
+
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    others = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_PEERS + 2)]
+    real.bind(("127.0.0.1", 0))
+    real_addr = real.getsockname()
+    try:
+        beat = bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None, 42, 1)))
+        real.sendto(beat, ep.local_address)
+        time.sleep(0.02)
+        ep.receive(0.5)
+        real.sendto(beat, ep.local_address)  # the peer keeps talking, and the others join in one batch
+        for s in others:
+            s.sendto(beat, ep.local_address)
+        time.sleep(0.05)
+        assert len(ep.receive(0.5)) == MAX_PEERS + 3  # their messages are all read ...
+        assert real_addr in ep.targets() and len(ep.peers) == MAX_PEERS  # ... but the talking peer stays
+        assert ep.counters["rx_peer_refused_full"] == 3
+        # a peer silent for PEER_EVICT_S gives its place up to a new sender
+        with ep._peers_lock:
+            ep.peers[real_addr] -= PEER_EVICT_S + 0.1
+        others[-1].sendto(beat, ep.local_address)
+        time.sleep(0.02)
+        ep.receive(0.5)
+        assert real_addr not in ep.peers and ("127.0.0.1", others[-1].getsockname()[1]) in ep.peers
+    finally:
+        ep.close()
+        real.close()
+        for s in others:
+            s.close()
+
+
+def test_that_only_the_named_systems_make_a_sender_a_peer():
+    # the vehicle link sends setpoints only to the autopilot's address, not to whoever sends a heartbeat
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191, peer_systems=frozenset({1}))
+    stranger, autopilot = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for sock, system in ((stranger, 42), (autopilot, 1)):
+            sock.sendto(bytes(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mavlink.MAVLink(None, system, 1))),
+                        ep.local_address)
+        time.sleep(0.05)
+        msgs = ep.receive(0.5)
+        assert sorted(m.get_srcSystem() for m in msgs) == [1, 42]  # both are read (and judged by the vehicle) ...
+        assert list(ep.peers) == [("127.0.0.1", autopilot.getsockname()[1])]  # ... only the autopilot is sent to
+    finally:
+        ep.close()
+        stranger.close()
+        autopilot.close()
+
+
 def test_that_signed_messages_keep_the_clocks_time_so_a_later_peer_takes_them():
     # pymavlink adds 10 us per signed message: stamps set once at start fell a second behind the clock
     # every second, and a peer starting over a minute later took the stream as stale and dropped it all
