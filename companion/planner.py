@@ -218,6 +218,7 @@ class Planner:
         margin = np.array([0.0, 0.0, s.vertical_margin_m])
         self.region_lo_m = self.scenario.region_lo_m + margin
         self.region_hi_m = self.scenario.region_hi_m - margin
+        self._check_flyable()
         self.vel_lo_m_s = np.array([-s.vel_xy_max_m_s, -s.vel_xy_max_m_s, -s.vel_down_max_m_s])
         self.vel_hi_m_s = np.array([s.vel_xy_max_m_s, s.vel_xy_max_m_s, s.vel_up_max_m_s])
         self._penalty_w = np.repeat([s.region_weight, s.velocity_weight], 3)  # per column of region_excess
@@ -226,6 +227,21 @@ class Planner:
         self._zero = np.zeros(self.n_var)
         self._zero_y = np.zeros(self.n_con)
         self._jac = (np.zeros((n_t, NX, NX)), np.zeros((n_t, NX, NU)))
+
+    def _check_flyable(self) -> None:
+        """PlannerError unless the box plans keep to has room and every gate's opening reaches into it
+        (a region under 2 vertical margins tall would invert the box and the setpoint fence; a gate
+        opening below the margin could never be flown through, so the task could never be learnt)."""
+        lo_z, hi_z = self.region_lo_m[2], self.region_hi_m[2]
+        if not lo_z < hi_z:
+            raise PlannerError(f"the region's z span [{self.scenario.region_lo_m[2]:g}, "
+                               f"{self.scenario.region_hi_m[2]:g}] m leaves no room for plans, which keep "
+                               f"{self.settings.vertical_margin_m:g} m above its floor and below its ceiling")
+        for gate in self.scenario.gates:
+            z_open = gate.opening_z_m
+            if not (z_open[0] < hi_z and z_open[1] > lo_z):
+                raise PlannerError(f"gate {gate.name}'s opening z ({z_open[0]:g}, {z_open[1]:g}) m lies outside "
+                                   f"the heights plans fly at, [{lo_z:g}, {hi_z:g}] m")
 
     def _base_diag(self, theta: np.ndarray) -> np.ndarray:
         """Diagonal of P without the region penalty: the model Hessian (convexified), see

@@ -149,6 +149,20 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     """Validate a parsed TOML table and build the Scenario."""
 
+    def known(table, keys: tuple[str, ...], where: str) -> None:
+        """A misspelt field would silently take its default (or be ignored): refuse it."""
+        if isinstance(table, dict):
+            unknown = sorted(set(table) - set(keys))
+            if unknown:
+                raise ScenarioError(f"{source}: unknown field(s) {', '.join(repr(where + k) for k in unknown)} "
+                                    f"(known: {', '.join(keys)})")
+
+    def text(table, key, where, default: str) -> str:
+        v = table.get(key, default)
+        if not isinstance(v, str) or not v.strip():
+            raise ScenarioError(f"{source}: field '{where}{key}' must be a non-empty string, got {v!r}")
+        return v
+
     def get(table: dict, key: str, where: str):
         if not isinstance(table, dict) or key not in table:
             raise ScenarioError(f"{source}: missing field '{where}{key}'")
@@ -188,10 +202,15 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioError(f"{source}: field '{where}{key}' must be a unit quaternion")
         return q
 
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: a scenario is a table of fields")
+    known(data, ("name", "horizon_steps", "dt_s", "landing_tolerance_m", "region", "start", "target",
+                 "terminal_weights", "gates"), "")
     horizon = get(data, "horizon_steps", "")
     if isinstance(horizon, bool) or not isinstance(horizon, int) or not 1 <= horizon <= 1000:
         raise ScenarioError(f"{source}: field 'horizon_steps' must be an integer in 1..1000, got {horizon!r}")
     region = get(data, "region", "")
+    known(region, ("x_m", "y_m", "z_m"), "region.")
     lo, hi = [], []
     for axis in ("x_m", "y_m", "z_m"):
         a, b = vector(region, axis, "region.", 2)
@@ -206,6 +225,8 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
             raise ScenarioError(f"{source}: field '{field}' {p.tolist()} lies outside the region")
 
     start, target = get(data, "start", ""), get(data, "target", "")
+    known(start, ("pos_enu_m", "quat_wxyz"), "start.")
+    known(target, ("pos_enu_m", "quat_wxyz"), "target.")
     start_pos = vector(start, "pos_enu_m", "start.", 3)
     target_pos = vector(target, "pos_enu_m", "target.", 3)
     inside(start_pos, "start.pos_enu_m")
@@ -213,6 +234,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     weights_table = data.get("terminal_weights", {})
     if not isinstance(weights_table, dict):
         raise ScenarioError(f"{source}: field 'terminal_weights' must be a table, got {weights_table!r}")
+    known(weights_table, ("pos", "vel", "att", "rate"), "terminal_weights.")
     weights = {k: number(weights_table, k, "terminal_weights.", low=0.0, high=MAX_WEIGHT) if k in weights_table
                else 10.0
                for k in ("pos", "vel", "att", "rate")}
@@ -222,8 +244,11 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: field 'gates' must be an array of tables")
     for i, g in enumerate(raw_gates):
         where = f"gates[{i}]."
+        if not isinstance(g, dict):
+            raise ScenarioError(f"{source}: field 'gates[{i}]' must be a table, got {g!r}")
+        known(g, ("name", "ref_enu_m", "width_m", "height_m", "thickness_m"), where)
         gate = Gate(
-            name=str(g.get("name", f"gate{i}")) if isinstance(g, dict) else f"gate{i}",
+            name=text(g, "name", where, f"gate{i}"),
             ref_enu_m=tuple(vector(g, "ref_enu_m", where, 3)),
             width_m=number(g, "width_m", where, positive=True),
             height_m=number(g, "height_m", where, positive=True),
@@ -234,9 +259,11 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
         corner_hi = np.array(gate.ref_enu_m) + [gate.thickness_m, gate.width_m, gate.height_m]
         if not (np.all(np.array(gate.ref_enu_m) >= region_lo) and np.all(corner_hi <= region_hi)):
             raise ScenarioError(f"{source}: field '{where}ref_enu_m': gate {gate.name} lies outside the region")
+        if any(other.name == gate.name for other in gates):
+            raise ScenarioError(f"{source}: field '{where}name': two gates are named {gate.name!r}")
         gates.append(gate)
     return Scenario(
-        name=str(data.get("name", Path(source).stem)),
+        name=text(data, "name", "", Path(source).stem),
         horizon_steps=horizon,
         dt_s=number(data, "dt_s", "", positive=True, low=MIN_DT_S, high=MAX_DT_S),
         landing_tolerance_m=number(data, "landing_tolerance_m", "", positive=True),

@@ -25,7 +25,6 @@ columns) is refused before anything is written to it, and left as it was.
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import threading
 import time
@@ -38,6 +37,8 @@ from companion.hyperplane import Hyperplane
 from companion.keys import Key
 
 VALID_KEYS = frozenset(int(k) for k in Key)
+SQLITE_HEADER = b"SQLite format 3\x00"
+MAX_PRESS_T_S = 1e6  # far beyond any flight; the live path journals presses within the flight (+ 2 s)
 
 SCHEMA_VERSION = 2
 
@@ -144,6 +145,7 @@ class Store:
         except OSError as err:
             raise StoreError(f"state file {self.path}: cannot create the folder {err.filename or self.path.parent} "
                              f"({err.strerror or err})") from None
+        self._check_header()
         try:
             self.db = sqlite3.connect(str(self.path), timeout=10.0, isolation_level=None,
                                       check_same_thread=False)
@@ -164,6 +166,19 @@ class Store:
         except StoreError:
             self.db.close()
             raise
+
+    def _check_header(self) -> None:
+        """StoreError for a file that has bytes but is not SQLite's (SQLite takes a file shorter than its
+        header as empty, and would make a journal of it over what was there)."""
+        try:
+            with open(self.path, "rb") as f:
+                head = f.read(len(SQLITE_HEADER))
+        except FileNotFoundError:
+            return
+        except OSError as err:
+            raise StoreError(f"state file {self.path} cannot be read ({err.strerror or err})") from None
+        if head and head != SQLITE_HEADER:
+            raise StoreError(f"state file {self.path} is not an lfc journal (not an SQLite file); it is left as it is")
 
     def _check_ours(self) -> int | None:
         """The file's schema version, read without writing anything (None: no version row yet,
@@ -224,7 +239,12 @@ class Store:
         self._write("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, str(value)))
 
     def meta(self) -> dict[str, str]:
-        return dict(self._read("SELECT key, value FROM meta"))
+        """The session's key/value facts; StoreError for a row that is not text (damaged by hand)."""
+        rows = self._read("SELECT key, value FROM meta")
+        for key, value in rows:
+            if not (isinstance(key, str) and isinstance(value, str)):
+                raise StoreError(f"state file {self.path}: meta {key!r} is corrupt (value {value!r} is not text)")
+        return dict(rows)
 
     def event(self, kind: str, text: str) -> None:
         self._write("INSERT INTO events(wall, kind, text) VALUES (?, ?, ?)", (time.time(), kind, text))
@@ -258,6 +278,9 @@ class Store:
     def flights(self) -> list[FlightRow]:
         rows = self._read("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
                           "flown, gates_passed, landing_error_m, success, decided_wall FROM flights ORDER BY k")
+        for r in rows:
+            if not (r[2] is None or (isinstance(r[2], (int, float)) and r[2] >= 0)):
+                raise StoreError(f"state file {self.path}: flight {r[0]}'s volume is corrupt ({r[2]!r})")
         return [FlightRow(r[0], self._parse(f"flight {r[0]}'s theta", json.loads, r[1]), r[2], r[3], r[4], _arr(r[5]),
                           _arr(r[6]), r[7], r[8], _arr(r[9]),
                           None if r[10] is None else self._parse(f"flight {r[0]}'s gates_passed", json.loads, r[10]),
@@ -269,6 +292,7 @@ class Store:
         bad = [f.k for f in self.flights() if f.k < 1]
         if bad:  # flights are numbered from 1: a resume would fly flight k + 1 = 0, -4, ...
             raise StoreError(f"state file {self.path}: flight number {bad[0]} is corrupt (flights count from 1)")
+        self.meta()
         self.presses()
         self.active_cuts()
 
@@ -277,7 +301,7 @@ class Store:
         refused with a message (and left as it is), never a traceback."""
         try:
             return parse(text)
-        except (ValueError, TypeError) as err:
+        except (ValueError, TypeError, OverflowError) as err:  # OverflowError: int(1e999)
             raise StoreError(f"state file {self.path}: {what} is corrupt ({type(err).__name__}: {err})") from None
 
     # --- presses ----------------------------------------------------------------------
@@ -299,16 +323,26 @@ class Store:
     def press(self, seq: int) -> PressRow | None:
         rows = self._read("SELECT seq, flight, key, t_s, step, verdict, probability FROM presses WHERE seq = ?",
                           (seq,))
-        return PressRow(*rows[0]) if rows else None
+        return self._press_row(rows[0]) if rows else None
 
     def presses(self, flight: int | None = None) -> list[PressRow]:
         q = "SELECT seq, flight, key, t_s, step, verdict, probability FROM presses"
         rows = self._read(q + (" WHERE flight = ?" if flight is not None else "") + " ORDER BY t_s, id",
                           (flight,) if flight is not None else ())
-        for r in rows:
-            if r[2] not in VALID_KEYS or not isinstance(r[3], (int, float)) or not math.isfinite(r[3]):
-                raise StoreError(f"state file {self.path}: press {r[0]} is corrupt (key {r[2]!r}, t_s {r[3]!r})")
-        return [PressRow(*r) for r in rows]
+        return [self._press_row(r) for r in rows]
+
+    def _press_row(self, r) -> PressRow:
+        """A press row checked as the live path would have written it (numbers, a known key, a time
+        within MAX_PRESS_T_S): a row damaged by hand is refused, never a traceback on resume."""
+        def integer(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        seq, flight, key, t_s, step = r[:5]
+        if not (integer(seq) and integer(flight) and integer(step) and key in VALID_KEYS
+                and isinstance(t_s, (int, float)) and 0.0 <= t_s <= MAX_PRESS_T_S):
+            raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (flight {flight!r}, key {key!r}, "
+                             f"t_s {t_s!r}, step {step!r})")
+        return PressRow(*r)
 
     def decide_flight(self, k: int, verdicts: list[tuple[int, str, float, int | None, float | None]],
                       cuts: list[tuple[Hyperplane, bool, str]], theta_at) -> None:

@@ -51,13 +51,17 @@ def _probability(text: str) -> float:
     return v
 
 
+MAX_ABS_THETA_STAR = 1e3  # beyond this the eq. 6 scores overflow (1e308 gave NaN scores)
+
+
 def _weights(text: str) -> tuple[float, ...]:
     try:
         values = tuple(float(t) for t in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"not comma-separated numbers: {text!r}") from None
-    if not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"weights must be finite: {text!r}")
+    if not all(math.isfinite(v) and abs(v) <= MAX_ABS_THETA_STAR for v in values):
+        raise argparse.ArgumentTypeError(f"weights must be finite numbers within ±{MAX_ABS_THETA_STAR:g} "
+                                         f"(Omega_0 spans ±8): {text!r}")
     return values
 
 

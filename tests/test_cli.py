@@ -46,7 +46,9 @@ def test_that_an_unknown_subcommand_exits_2():
                                   ("--teacher", "eq6", "--eq6-presses", "0"),
                                   ("--teacher", "eq6", "--eq6-presses", "11"),
                                   ("--teacher", "eq6", "--eq6-presses", "two"),
-                                  ("--eq6-presses", "2")])
+                                  ("--eq6-presses", "2"),
+                                  # 1e308 gave NaN eq. 6 scores and a run on them (found in review)
+                                  ("--teacher", "eq6", "--theta-star=1e308,0,0.03,0.25")])
 def test_that_bad_learn_arguments_exit_2(args):
     res = _lfc("learn", *args)
     assert res.returncode == 2 and "usage" in res.stderr
@@ -244,3 +246,35 @@ def test_that_lfc_train_leaves_no_folder_it_made_when_a_later_check_fails(tmp_pa
                "--png", str(tmp_path / "file" / "c.png"), timeout=30)
     assert res.returncode == 2 and "cannot write --png" in res.stderr, res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_that_learn_on_a_scenario_plans_cannot_fly_exits_2_naming_the_region(tmp_path):
+    # a region 2.5 m tall: plans keep 1.5 m off floor and ceiling, so the box inverted and every flight hovered
+    text = (ROOT / "scenarios" / "paper.toml").read_text()
+    text = text.replace("z_m = [0.0, 20.0]", "z_m = [0.0, 2.5]").replace("[-16.0, 0.0, 4.0]", "[-16.0, 0.0, 1.0]")
+    text = "gates = []\n" + text.replace("[16.0, 0.0, 16.0]", "[16.0, 0.0, 1.0]").split("[[gates]]")[0]
+    path = tmp_path / "thin.toml"
+    path.write_text(text)
+    res = _lfc("learn", "--scenario", str(path), "--filter", "off", "--max-flights", "1")
+    assert res.returncode == 2 and "leaves no room for plans" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_that_demo_max_flights_beyond_the_companions_limit_exits_2_before_starting(tmp_path):
+    # the demo started sitl, the companion and the teacher, then said "no journal was written" (exit 1)
+    res = _lfc("demo", "--max-flights", "20000", "--out", str(tmp_path / "demo"), timeout=30)
+    assert res.returncode == 2 and "--max-flights in 1..10000" in res.stderr, res.stderr
+    assert not (tmp_path / "demo").exists()
+
+
+@pytest.mark.parametrize("length", [300, 245])
+def test_that_lfc_train_refuses_an_out_name_too_long_before_any_work(tmp_path, length):
+    # 300: OSError from is_dir (a traceback); 245: the check passed, then the temporary file's longer name
+    # failed after the training. The name is now tried itself, and the temporary file's is short
+    _train_extra()
+    out = tmp_path / ("m" * length + ".onnx")
+    res = _lfc("train", "--n", "20", "--fresh", "1", "--out", str(out), timeout=120)
+    if length == 300:
+        assert res.returncode == 2 and "File name too long" in res.stderr and "Traceback" not in res.stderr, res.stderr
+        assert sorted(p.name for p in tmp_path.iterdir()) == []
+    else:
+        assert res.returncode == 0 and out.is_file(), res.stderr

@@ -95,18 +95,21 @@ def _unwritable(path: Path, made: list[Path]) -> str | None:
     """Why a file cannot be written at `path` (its folder made if missing), or None: checked
     before training, so that a bad --out or --png fails at once, not after the work. The folders
     it makes are added to `made` (deepest first), for main to remove if the run is refused."""
-    if path.is_dir():
-        return "it is a folder"
     missing = []
-    for folder in (path.parent, *path.parent.parents):
-        if os.path.lexists(folder):
-            break
-        missing.append(folder)
     try:
+        if path.is_dir():
+            return "it is a folder"
+        for folder in (path.parent, *path.parent.parents):
+            if os.path.lexists(folder):
+                break
+            missing.append(folder)
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path.parent):
             pass
-    except OSError as err:
+        if not os.path.lexists(path):  # the name itself can be made (its length, its characters)
+            path.open("xb").close()
+            path.unlink()
+    except OSError as err:  # also a name too long for the file system, from is_dir already
         return f"{err.strerror or err} ({err.filename or path.parent})"
     finally:
         made[:0] = [folder for folder in missing if folder.is_dir()]

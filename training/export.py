@@ -50,7 +50,8 @@ def write_onnx(net: torch.nn.Module, path: str | Path, cap_s: float = INTERVAL_C
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = to_onnx_bytes(net, cap_s, extra_meta)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    # a short temporary name: the target's own may already be as long as the file system allows
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".lfc-filter-", suffix=".tmp")
     with os.fdopen(fd, "wb") as f:
         f.write(blob)
     os.chmod(tmp, 0o644)

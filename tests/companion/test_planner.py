@@ -205,3 +205,35 @@ def test_that_the_planner_settings_reach_osqp():
     ran, s = planner._solver.settings, planner.settings
     assert bool(ran.check_dualgap) == s.osqp_check_dualgap and not ran.polishing and not ran.verbose
     assert ran.eps_abs == s.osqp_eps_abs and ran.eps_rel == s.osqp_eps_rel and ran.max_iter == s.osqp_max_iter
+
+
+def _paper_data() -> dict:
+    import tomllib
+
+    from companion.scenario import SCENARIO_DIR
+
+    return tomllib.loads((SCENARIO_DIR / "paper.toml").read_text())
+
+
+def _thin_region(data):
+    data["region"]["z_m"] = [0.0, 2.5]
+    data["start"]["pos_enu_m"][2] = data["target"]["pos_enu_m"][2] = 1.0
+    data["gates"] = []
+
+
+def _low_gate(data):  # its opening z (0.2, 1.2), wholly below the 1.5 m plans keep above the ground
+    data["gates"][0].update(ref_enu_m=[-5.0, -2.5, 0.0], height_m=1.4, thickness_m=0.2)
+
+
+@pytest.mark.parametrize("edit,says", [(_thin_region, "leaves no room for plans"), (_low_gate, "gate A's opening")])
+def test_that_a_scenario_plans_cannot_fly_is_refused_by_the_planner(edit, says):
+    # found in review: a region under 2 vertical margins tall inverted the planner's box and the setpoint
+    # fence (setpoints below the floor), and a gate below the margin could never be flown through
+    from companion.planner import PlannerError
+    from companion.scenario import parse_scenario
+
+    data = _paper_data()
+    edit(data)
+    scenario = parse_scenario(data)  # a sound file as such ...
+    with pytest.raises(PlannerError, match=says):  # ... that plans cannot fly
+        Planner(scenario, "4d")

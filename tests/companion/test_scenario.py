@@ -57,7 +57,14 @@ def test_that_the_paper_scenario_loads_with_its_numbers():
     (lambda t: t.replace("dt_s = 0.1", "dt_s = 1" + "0" * 400), "dt_s"),
     (lambda t: t.replace("pos_enu_m = [-16.0, 0.0, 4.0]", "pos_enu_m = [-16, 1" + "0" * 400 + ", 4]"),
      "start.pos_enu_m"),
-    (lambda t: "terminal_weights = 5\n" + t.replace("[terminal_weights]", "[unused]"), "terminal_weights"),
+    (lambda t: "terminal_weights = 5\n" + re.sub(r"\[terminal_weights\][^[]*", "", t), "terminal_weights"),
+    # a misspelt field silently took its default (found in review): refused, named
+    (lambda t: "horizon = 80\n" + t, "horizon"),
+    (lambda t: t.replace("pos = 10.0", "postion = 1000.0"), "terminal_weights.postion"),
+    (lambda t: t.replace("width_m = 6.5", "widht_m = 6.5", 1), "gates[0].widht_m"),
+    (lambda t: t.replace("z_m = [0.0, 20.0]", "z_m = [0.0, 20.0]\nw_m = 1"), "region.w_m"),
+    (lambda t: t.replace('name = "paper"', "name = {a = 1}"), "name"),
+    (lambda t: t.replace('name = "B"', 'name = "A"'), "gates[1].name"),
 ])
 def test_that_a_broken_file_is_rejected_naming_the_field(tmp_path, edit, field):
     text = edit(PAPER)

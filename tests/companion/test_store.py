@@ -95,6 +95,13 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE presses SET key = 99", "press 1"),
     ("UPDATE presses SET t_s = 'soon'", "press 1"),
     ("UPDATE flights SET k = -5", "flight number -5"),  # resumed as flight -4
+    # found in a second review: each of these ended resume (or lfc report) in a traceback
+    ("UPDATE cuts SET steps = '[1e999]'", "cut 1"),  # int(inf): OverflowError
+    ("UPDATE presses SET seq = 'abc'", "press 'abc'"),
+    ("UPDATE presses SET t_s = 1.7e308", "press 1"),  # t_s / dt overflowed to inf in step_of
+    ("UPDATE presses SET t_s = -1.0", "press 1"),
+    ("UPDATE flights SET volume = 'big'", "flight 1's volume"),
+    ("INSERT INTO meta(key, value) VALUES ('scenario', x'00ff')", "meta 'scenario'"),
 ])
 def test_that_a_damaged_journal_is_refused_naming_the_row_and_kept(tmp_path, sql, what):
     # each of these ended resume in a traceback (a fuzzing review edited the journal by hand)
@@ -148,6 +155,16 @@ def test_that_a_file_that_is_not_a_journal_is_refused_and_left_byte_for_byte(tmp
         Store(path)
     assert path.read_bytes() == before and _tables(path) == tables
     assert sorted(p.name for p in tmp_path.iterdir()) == ["foreign.db"]  # no -wal / -shm left beside it
+
+
+@pytest.mark.parametrize("content", [b"x", b"not a journal\n", b"SQLite format 2\x00"])
+def test_that_a_short_or_foreign_file_is_refused_and_left_byte_for_byte(tmp_path, content):
+    # SQLite takes a 1-byte file as empty and made a journal of it over what was there
+    path = tmp_path / "notes.txt"
+    path.write_bytes(content)
+    with pytest.raises(StoreError, match="not an lfc journal"):
+        Store(path)
+    assert path.read_bytes() == content and sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
 def test_that_an_empty_file_becomes_a_journal(tmp_path):
