@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 PEER_TIMEOUT_S = 10.0  # a silent peer is no longer sent to after this long (wall)
 MAX_PEERS = 4
-PEER_EVICT_S = 1.0  # a new sender takes a full peer list's slot only from a peer silent this long (monotonic)
+PEER_EVICT_S = 3.0  # a new sender takes a full peer list's slot only from a peer silent this long: 3 heartbeats (monotonic)
 MAX_RATE_SOURCES = 16  # senders with their own rate limit
 MAX_DATAGRAM = 65535
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
