@@ -123,12 +123,13 @@ _BASES: dict[int, _Basis] = {}
 
 
 def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol: float = 1e-5,
-        max_newton: int = 200) -> Ellipsoid:
+        max_newton: int = 200, whiten: bool = True) -> Ellipsoid:
     """Maximum-volume ellipsoid inscribed in {H theta <= b}.
 
     `start`, if given and strictly inside, is the warm start (e.g. the last ellipsoid
-    shrunk into a new cut); otherwise a Chebyshev ball (one LP) is. MVEError if the
-    polytope is empty or has no interior, or if H, b are malformed.
+    shrunk into a new cut); otherwise a Chebyshev ball (one LP) is. If the solve fails, it is
+    tried again in the coordinates of a rough ellipsoid (`whiten`, see `_whitened`). MVEError if
+    the polytope is empty or has no interior, or if H, b are malformed.
     """
     h = np.asarray(h, dtype=float)
     b = np.asarray(b, dtype=float)
@@ -139,8 +140,31 @@ def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol
     if basis is None:
         basis = _BASES[n] = _Basis(n)
     d, e = _strict_start(h, b, start, basis)
-    d, e, steps = _path(h, b, basis, d, e, T0_PER_ROW * m, m / gap_tol, max_newton)
+    try:
+        d, e, steps = _path(h, b, basis, d, e, T0_PER_ROW * m, m / gap_tol, max_newton)
+    except MVEError:
+        if not whiten or gap_tol >= ROUGH_GAP_TOL:
+            raise
+        return _whitened(h, b, gap_tol, max_newton)
     return Ellipsoid(centre=d, shape=basis.mat(e), newton_steps=steps)
+
+
+ROUGH_GAP_TOL = 0.1  # the rough ellipsoid a failed solve retries in the coordinates of
+
+
+def _whitened(h, b, gap_tol, max_newton) -> Ellipsoid:
+    """The solve again in the coordinates z of a rough ellipsoid, theta = d0 + E0 z: on a polytope
+    thinner than about 1e-6 in one direction the Newton system in theta is too anisotropic and the
+    full-accuracy solve fails, while in z the polytope is round. MVEError if the rough solve fails."""
+    rough = mve(h, b, gap_tol=ROUGH_GAP_TOL, max_newton=max_newton, whiten=False)
+    e0 = rough.shape
+    inner = mve(h @ e0, b - h @ rough.centre, gap_tol=gap_tol, max_newton=max_newton, whiten=False)
+    # the ellipsoid {d0 + E0 (E1 w + d1)}: shape sqrt(A A^T) = U S U^T for A = E0 E1 = U S V^T (the SVD
+    # of A itself: squaring it first would lose the thin direction's width to rounding)
+    u_mat, sing, _ = np.linalg.svd(e0 @ inner.shape)
+    shape = (u_mat * sing) @ u_mat.T
+    return Ellipsoid(centre=rough.centre + e0 @ inner.centre, shape=0.5 * (shape + shape.T),
+                     newton_steps=rough.newton_steps + inner.newton_steps)
 
 
 # Barrier schedule. t grows by T_FACTOR each time the centring of the current stage is

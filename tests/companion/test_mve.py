@@ -116,3 +116,42 @@ def test_that_a_start_outside_the_polytope_still_solves():
     ell = mve(h, b, start=far)
     ref = mve(h, b)
     assert np.max(np.abs(ell.centre - ref.centre) / (family.omega0_hi - family.omega0_lo)) < 1e-4
+
+
+def _thin_slab(seed: int, width: float):
+    """Omega_0 (4-D) cut to a slab `width` thick in a random direction, plus 4 random cuts; and
+    theta = M z, the coordinates in which the slab is 1 thick (a round problem: the reference)."""
+    from companion.cost import cost_family
+
+    fam = cost_family("4d")
+    lo, hi = fam.omega0_lo, fam.omega0_hi
+    rng = np.random.default_rng(seed)
+    inner = lo + (hi - lo) * rng.uniform(0.3, 0.7, 4)
+    normal = rng.normal(size=4) / (hi - lo)
+    normal /= np.linalg.norm(normal)
+    h = np.vstack([np.eye(4), -np.eye(4), normal, -normal])
+    b = np.r_[hi, -lo, normal @ inner + width / 2, -(normal @ inner) + width / 2]
+    for _ in range(4):
+        c = rng.normal(size=4) / (hi - lo)
+        c /= np.linalg.norm(c)
+        h, b = np.vstack([h, c]), np.r_[b, c @ inner + rng.uniform(0.05, 0.3) * np.abs(c) @ (hi - lo)]
+    return h, b, normal, np.eye(4) + (width - 1) * np.outer(normal, normal)
+
+
+@pytest.mark.parametrize("seed,width", [(2, 1e-6), (0, 1e-7)])
+def test_that_a_slab_a_micrometre_thin_has_its_ellipsoid(seed, width):
+    # found in review: a non-empty slab 1e-6 or 1e-7 thick ended in "non-descent Newton step" and the
+    # learner rejected a consistent cut; the solve is now tried again in a rough ellipsoid's coordinates
+    from companion.cost import cost_family
+    from companion.hyperplane import Hyperplane
+    from companion.learner import Learner
+
+    h, b, normal, m = _thin_slab(seed, width)
+    ref = mve(h @ m, b)  # the same polytope in coordinates where it is round
+    got = mve(h, b)
+    assert np.linalg.slogdet(got.shape)[1] == pytest.approx(np.linalg.slogdet(ref.shape)[1] + np.log(width), abs=1e-6)
+    assert abs(normal @ (got.centre - m @ ref.centre)) <= 1e-3 * width
+    assert np.max(np.linalg.norm(h @ got.shape, axis=1) + h @ got.centre - b) <= 1e-12  # inside
+    learner = Learner(cost_family("4d"), max_effort_cosine=2.0)
+    outcomes = [learner.add_cut(Hyperplane(h[i], float(b[i]))) for i in range(8, len(b))]
+    assert all(o.accepted for o in outcomes), [o.reason for o in outcomes]
