@@ -31,8 +31,8 @@ from companion import protocol as pr
 from companion.announce import SEV_INFO, SEV_NOTICE, SEV_WARNING, Announcer
 from companion.corrections import GCS_LOST_S, FlightWindow, StationInput
 from companion.link import mavlink
-from companion.offboard import (Reference, Streamer, hold, min_jerk_path, return_waypoints, RETURN_SPEED_M_S,
-                                TAKEOFF_SPEED_M_S)
+from companion.offboard import (Reference, Streamer, hold, min_jerk_path, path_clear_of_frames, return_waypoints,
+                                RETURN_SPEED_M_S, TAKEOFF_SPEED_M_S)
 from companion.scenario import GateCheck
 from companion.store import Store, StoreError
 from companion.update import Update
@@ -70,6 +70,16 @@ class Ending(enum.Enum):
     PILOT = "leave it to the pilot"  # finish while the pilot has the vehicle
 
 
+def _densify(waypoints, step_m: float = 0.1) -> np.ndarray:
+    """The polyline through the waypoints, sampled every step_m or closer, (N, 3)."""
+    pts = [np.asarray(waypoints[0], dtype=float)]
+    for a, b in zip(waypoints[:-1], waypoints[1:]):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        n = max(1, int(math.ceil(np.linalg.norm(b - a) / step_m)))
+        pts.extend(a + (b - a) * (i / n) for i in range(1, n + 1))
+    return np.array(pts)
+
+
 class TeachingLoop:
     """Flights, their decisions and the failure handling, from the journal's state to landing."""
 
@@ -99,7 +109,7 @@ class TeachingLoop:
         """The session: resume, wait for start, teach, return and land; the exit code."""
         out = self.announcer
         try:
-            k = self.update.resume()
+            k = self.resume()
             out.publish_theta()
             while not self.station.started:
                 if self.stop.wait(0.1):
@@ -134,6 +144,18 @@ class TeachingLoop:
             return 0 if self.success else 1
         self.stop.wait()
         return 0
+
+    def resume(self) -> int:
+        """The journal's session rebuilt; the next flight number. A session that had already ended
+        (a flight passed, or the operator finished) only returns and lands after the operator's start."""
+        k = self.update.resume()
+        ended = self.update.journaled_end()
+        if ended is not None:
+            self.success, why = ended
+            self.finish_requested = True
+            self.store.event("resume_ended", why)
+            self.announcer.say(SEV_NOTICE, f"session over ({why}): start returns, lands"[:50])
+        return k
 
     def _land_after_journal_error(self) -> None:
         """Land where the vehicle is if the companion flies it (after a handshake, no override since)."""
@@ -357,6 +379,9 @@ class TeachingLoop:
         outside_m = float(np.linalg.norm(here - np.clip(here, self.scenario.region_lo_m, self.scenario.region_hi_m)))
         if outside_m > self.args.max_takeover_m:  # before anything is sent to the vehicle
             raise HandshakeRefused(f"vehicle {outside_m:.0f} m off the region")
+        waypoints, _ = self._to_start(here)
+        if not path_clear_of_frames(self.scenario, _densify(waypoints)):  # e.g. landed under a gate's frame
+            raise HandshakeRefused("the way up to the start crosses a gate frame: move the vehicle clear")
         self.streamer.set_reference(hold(here, ground_ok=True))  # on the ground: stays there
         self._warm_up()
         vs = self.vehicle.status

@@ -143,6 +143,19 @@ class Update:
         self.store.event("presses_rejected", f"flight {k}: {len(rows)} presses, {reason}")
         self.announcer.say(SEV_WARNING, f"flight {k}: {len(rows)} presses not used, {reason}"[:50])
 
+    def journaled_end(self) -> tuple[bool, str] | None:
+        """(success, why) if the journal's session had already ended: a flight passed the gate
+        check, or the operator's finish came after its last start. A companion restarted after
+        that (e.g. killed on the way back) only returns and lands; it flies no more flights."""
+        passed = [f.k for f in self.store.flights() if f.success]
+        if passed:
+            return True, f"flight {passed[-1]} succeeded"
+        controls = [text for _, _, text in self.store.events("control")]
+        last = {name: i for i, name in enumerate(controls)}
+        if last.get("finish", -1) > last.get("start", -1):
+            return False, "the operator finished it"
+        return None
+
     def resume(self) -> int:
         """Rebuild the session from the journal; returns the next flight number."""
         flights = self.store.flights()

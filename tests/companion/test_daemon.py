@@ -611,3 +611,67 @@ def test_that_a_journal_that_cannot_be_written_mid_session_lands_the_vehicle_and
     assert commands == [mavlink.MAV_CMD_NAV_LAND] and daemon.announcer.state == pr.State.DONE
     assert "disk is full" in loop.journal_error
     assert any("journal write failed" in t for t in _texts(station))
+
+
+@pytest.mark.parametrize("journal,ended", [
+    ([], None),
+    ([("control", "start")], None),
+    ([("control", "start"), ("control", "finish")], (False, "the operator finished it")),
+    ([("control", "start"), ("control", "finish"), ("control", "start")], None),
+    ([("control", "start"), ("success", 1)], (True, "flight 1 succeeded")),
+])
+def test_that_a_restart_after_the_sessions_end_only_returns_and_lands(daemon_and_station, journal, ended):
+    from companion.teaching_loop import Ending
+
+    # found in review: a companion killed on the way back after a success (or an acknowledged finish)
+    # resumed, handshook and flew flight 2, 3, ...: resume looked at the last flight's row only
+    daemon, _ = daemon_and_station
+    store = daemon.store
+    for kind, what in journal:
+        if kind == "control":
+            store.event("control", what)
+        else:
+            store.end_flight(what, "flown", None, [True, True], 0.5, True)
+    assert daemon.update.journaled_end() == ended
+    loop = daemon.loop
+    loop.station.started = True  # the operator's start on the restarted companion
+    flown = []
+    loop.handshake = lambda: None
+    loop._at_start_ready = lambda: True
+    loop.fly_flight = lambda k: flown.append(k) or daemon.session.check()
+    loop.ensure_at_start = lambda k: None
+    loop.update.decide = lambda k: None
+    loop.fly_return = lambda: None
+    loop.args.max_flights = 2
+    loop.station.alive = lambda: True
+    assert loop._teach(loop.resume()) is Ending.RETURN
+    assert flown == ([] if ended else [2])  # an ended session flies no flight; one not ended flies the next
+    assert loop.success == (ended is not None and ended[0])
+
+
+@pytest.mark.parametrize("pos_enu_m,refused", [((-4.5, 0.0, 0.0), True), ((-16.0, 0.0, 0.0), False),
+                                               ((10.5, -1.0, 0.0), False)])
+def test_that_a_take_off_through_a_gate_frame_is_refused_before_anything_is_sent(daemon_and_station, pos_enu_m,
+                                                                                 refused):
+    # found in review: landed under gate A (x -4.5), the take-off climbed straight into the frame's bottom
+    # bar (z 3.5-4.5 m); under gate B the climb to the start's 4 m stays below its frame (z >= 7.5 m)
+    from companion.link import mavlink
+    from companion.offboard import VehicleSnapshot
+    from companion.vehicle import HandshakeRefused, VehicleStatus
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    sent, references = [], []
+    vehicle.command = lambda command, *p, **kw: sent.append(command) or pr.ACCEPTED
+    loop.streamer.set_reference = references.append
+    vehicle.snapshot = VehicleSnapshot(9000, pos_enu_m, (0.0, 0.0, 0.0), time.monotonic() + 60)
+    vehicle.status = VehicleStatus(False, 0x00030000, 1, time.monotonic())
+    loop.wait_vehicle = lambda *a, **kw: True
+    if not refused:
+        loop.handshake()
+        assert sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert references[-1].label == "takeoff"
+        return
+    with pytest.raises(HandshakeRefused, match="crosses a gate frame"):
+        loop.handshake()
+    assert sent == [] and references == []
