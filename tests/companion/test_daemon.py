@@ -287,16 +287,12 @@ def test_that_the_handshake_asks_again_only_while_px4_rejects_it_temporarily(dae
     assert any(t.startswith(f"{outcome}: start retries") for t in _texts(station))
 
 
-@pytest.mark.parametrize("pos_enu_m, refused", [((9000.0, 0.0, 5.0), True), ((-16.0, 0.0, -80.0), True),
-                                               ((40.0, 0.0, 0.0), False)])
-def test_that_the_handshake_refuses_a_vehicle_far_off_the_region_before_sending_it_anything(
-        daemon_and_station, pos_enu_m, refused):
-    # a vehicle 9 km away (a wrong local origin) was armed and flown back by a spline of 40,000 samples
-    from companion.link import mavlink
+def _on_the_ground_at(daemon, pos_enu_m):
+    """The daemon's loop with a disarmed vehicle at pos_enu_m that accepts every command; the
+    commands and the references sent are recorded (loop, sent, references)."""
     from companion.offboard import VehicleSnapshot
-    from companion.vehicle import HandshakeRefused, VehicleStatus
+    from companion.vehicle import VehicleStatus
 
-    daemon, station = daemon_and_station
     loop, vehicle = daemon.loop, daemon.vehicle_side
     sent, references = [], []
     vehicle.command = lambda command, *p, **kw: sent.append(command) or pr.ACCEPTED
@@ -304,6 +300,19 @@ def test_that_the_handshake_refuses_a_vehicle_far_off_the_region_before_sending_
     vehicle.snapshot = VehicleSnapshot(9000, pos_enu_m, (0.0, 0.0, 0.0), time.monotonic() + 60)
     vehicle.status = VehicleStatus(False, 0x00030000, 1, time.monotonic())
     loop.wait_vehicle = lambda *a, **kw: True
+    return loop, sent, references
+
+
+@pytest.mark.parametrize("pos_enu_m, refused", [((9000.0, 0.0, 5.0), True), ((-16.0, 0.0, -80.0), True),
+                                               ((40.0, 0.0, 0.0), False)])
+def test_that_the_handshake_refuses_a_vehicle_far_off_the_region_before_sending_it_anything(
+        daemon_and_station, pos_enu_m, refused):
+    # a vehicle 9 km away (a wrong local origin) was armed and flown back by a spline of 40,000 samples
+    from companion.link import mavlink
+    from companion.vehicle import HandshakeRefused
+
+    daemon, station = daemon_and_station
+    loop, sent, references = _on_the_ground_at(daemon, pos_enu_m)
     if not refused:  # 24 m beyond the region's x wall: taken over, flown to the start clear of the gates
         loop.handshake()
         assert sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
@@ -656,17 +665,10 @@ def test_that_a_take_off_through_a_gate_frame_is_refused_before_anything_is_sent
     # found in review: landed under gate A (x -4.5), the take-off climbed straight into the frame's bottom
     # bar (z 3.5-4.5 m); under gate B the climb to the start's 4 m stays below its frame (z >= 7.5 m)
     from companion.link import mavlink
-    from companion.offboard import VehicleSnapshot
-    from companion.vehicle import HandshakeRefused, VehicleStatus
+    from companion.vehicle import HandshakeRefused
 
     daemon, station = daemon_and_station
-    loop, vehicle = daemon.loop, daemon.vehicle_side
-    sent, references = [], []
-    vehicle.command = lambda command, *p, **kw: sent.append(command) or pr.ACCEPTED
-    loop.streamer.set_reference = references.append
-    vehicle.snapshot = VehicleSnapshot(9000, pos_enu_m, (0.0, 0.0, 0.0), time.monotonic() + 60)
-    vehicle.status = VehicleStatus(False, 0x00030000, 1, time.monotonic())
-    loop.wait_vehicle = lambda *a, **kw: True
+    loop, sent, references = _on_the_ground_at(daemon, pos_enu_m)
     if not refused:
         loop.handshake()
         assert sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
