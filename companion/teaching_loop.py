@@ -46,6 +46,7 @@ STREAM_WARMUP_S = 1.2  # vehicle time of setpoints before asking for OFFBOARD (P
 HANDSHAKE_TRIES = 3  # answers TEMPORARILY_REJECTED before a handshake command counts as refused
 SETTLE_TOL_M = 0.5
 START_TOL_M = 1.5  # a flight starts only this close to the scenario's start (its plan's x_0)
+LEFT_REGION_WARN_M = 1.0  # the vehicle this far out of the scenario region is announced (once per excursion)
 # the companion takes a vehicle over only this close to the scenario region (its box, ground up): one
 # further off (a wrong local origin, a vehicle flown away) is refused, not flown back by a long spline
 MAX_TAKEOVER_OUTSIDE_M = 30.0
@@ -102,6 +103,7 @@ class TeachingLoop:
         self.finish_requested = False
         self.relearn_requested = False
         self.open_flight: int | None = None  # the flight begun in the journal and not yet ended
+        self.outside_region = False  # the vehicle is out of the region by more than LEFT_REGION_WARN_M (announced)
         self.guard_since: float | None = None  # watching for a pilot override since (monotonic), None: not
         self.needs_handshake = False  # after a lost vehicle: its state is not known until a handshake
 
@@ -353,6 +355,7 @@ class TeachingLoop:
                 raise SessionEnded(pr.Action.ABORT)
             self._poll_controls()
             self.check_override()
+            self._watch_region()
             now = time.monotonic()
             if (self.vehicle.time_s() >= until_s and now - wall0 >= wall_min_s
                     and (cond is None or cond())):
@@ -360,6 +363,21 @@ class TeachingLoop:
             if now - wall0 > timeout_wall_s:
                 return False
             time.sleep(0.005)
+
+    def _watch_region(self) -> None:
+        """Announce (and journal) the vehicle leaving the scenario region by more than LEFT_REGION_WARN_M,
+        once per excursion: the setpoints are fenced, but a vehicle can still overshoot them."""
+        snap = self.vehicle.snapshot
+        if snap is None:
+            return
+        here = np.asarray(snap.pos_enu_m, dtype=float)
+        out_m = float(np.linalg.norm(here - np.clip(here, self.scenario.region_lo_m, self.scenario.region_hi_m)))
+        if out_m > LEFT_REGION_WARN_M and not self.outside_region:
+            self.outside_region = True
+            self.store.event("left_region", f"{out_m:.2f} m out at {np.round(here, 2).tolist()}")
+            self.announcer.say(SEV_WARNING, f"vehicle {out_m:.1f} m out of the region"[:50])
+        elif out_m <= 0.5 * LEFT_REGION_WARN_M:
+            self.outside_region = False
 
     def near(self, pos, tol_m: float = SETTLE_TOL_M) -> bool:
         """The vehicle within tol_m of `pos` and nearly still."""

@@ -677,3 +677,19 @@ def test_that_a_take_off_through_a_gate_frame_is_refused_before_anything_is_sent
     with pytest.raises(HandshakeRefused, match="crosses a gate frame"):
         loop.handshake()
     assert sent == [] and references == []
+
+
+def test_that_the_vehicle_leaving_the_region_is_announced_once_per_excursion(daemon_and_station):
+    # found in review: sitl_mock's vehicle overshot a hold 7 m out of the region and nothing said so
+    from companion.offboard import VehicleSnapshot
+
+    daemon, station = daemon_and_station
+    loop, vehicle = daemon.loop, daemon.vehicle_side
+    track = [(0.0, 0.0, 5.0), (16.5, 0.0, 5.0), (22.6, 0.0, 5.0), (21.0, 0.0, 5.0), (15.0, 0.0, 5.0),
+             (18.0, 0.0, 5.0)]  # inside, 0.5 m out (not yet), 6.6 m out, still out, back in, out again
+    for pos in track:
+        vehicle.snapshot = VehicleSnapshot(9000, pos, (0.0, 0.0, 0.0), time.monotonic() + 60)
+        loop._watch_region()
+    events = [text for _, _, text in daemon.store.events("left_region")]
+    assert events == ["6.60 m out at [22.6, 0.0, 5.0]", "2.00 m out at [18.0, 0.0, 5.0]"]
+    assert sum("out of the region" in t for t in _texts(station)) == 2
