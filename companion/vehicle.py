@@ -159,8 +159,7 @@ class Vehicle:
             self.counters["vehicle_other_address"] += 1
             return
         if known is not None and addr != known:  # a new connection (a rebooted vehicle or bridge): its clock
-            self.rebooted = True  # may already have passed the old one, so say so here; the main thread re-handshakes
-            self.flown.clear()
+            self._on_reboot()  # may already have passed the old one, so say so here; the main thread re-handshakes
         self._autopilot = (addr, now)
         kind = msg.get_msgId()
         if kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -172,8 +171,7 @@ class Vehicle:
                                    tuple(ned_to_enu(vals[3:])), time.monotonic())
             old = self.snapshot
             if old is not None and snap.t_boot_ms + REBOOT_JUMP_MS < old.t_boot_ms:
-                self.rebooted = True  # a new clock: the main thread re-handshakes
-                self.flown.clear()
+                self._on_reboot()  # a new clock: the main thread re-handshakes
             elif old is not None and not self.rebooted and not self._plausible(old, snap):
                 clock_ms = snap.t_boot_ms if _clock_plausible(old, snap) else old.t_boot_ms
                 self.streamer.tick(VehicleSnapshot(clock_ms, old.pos_enu_m, old.vel_enu_m_s, snap.wall_s))
@@ -220,6 +218,14 @@ class Vehicle:
         """Telemetry within the last VEHICLE_LOST_S."""
         s = self.snapshot
         return s is not None and time.monotonic() - s.wall_s < VEHICLE_LOST_S
+
+    def _on_reboot(self) -> None:
+        """A new vehicle clock: stop the stream at once (the old reference's setpoints would go out on
+        the new clock until the main thread handles it), forget the track; the main thread re-handshakes."""
+        if not self.rebooted:
+            self.streamer.set_reference(None)
+        self.rebooted = True
+        self.flown.clear()
 
     def time_s(self) -> float:
         """The vehicle's clock (s since its boot); raises VehicleLost when quiet or rebooted."""

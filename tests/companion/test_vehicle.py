@@ -48,14 +48,20 @@ def test_that_a_rebooted_vehicles_first_heartbeat_is_a_lost_vehicle_not_an_overr
 
 
 class _Forwards:
+    """The station link (forward) and the streamer (tick, set_reference) in one recording fake."""
+
     def __init__(self):
         self.frames = []
+        self.references = []
 
     def forward(self, frame):
         self.frames.append(frame)
 
     def tick(self, snapshot):  # the streamer's wake-up
         pass
+
+    def set_reference(self, ref):
+        self.references.append(ref)
 
 
 def _from(addr, msg, comp=1):
@@ -88,10 +94,23 @@ def test_that_only_the_autopilots_own_address_is_taken_as_the_vehicle():
     v.on_message(_from(px4, _position(1030, 2.0)), now=100.03)
     assert v.snapshot.pos_enu_m[1] == 2.0
     # the autopilot silent for longer than a lost link: a new address is the autopilot (a restarted bridge)
-    assert not v.rebooted
+    assert not v.rebooted and relay.references == []
     v.on_message(_from(spoof, _position(5000, 3.0)), now=100.03 + 2.5)
     assert v.snapshot.pos_enu_m[1] == 3.0
     assert v.rebooted  # a new connection: handshake again (its clock may already be past the old one)
+    # the stream stops at once (found in review: the old reference's setpoints went out on the new clock
+    # until the main thread handled the reboot), and once however many samples follow
+    v.on_message(_from(spoof, _position(5020, 3.0)), now=100.03 + 2.52)
+    assert relay.references == [None]
+
+
+def test_that_a_clock_gone_back_stops_the_stream_at_once():
+    relay = _Forwards()
+    v = Vehicle(None, relay, relay, collections.Counter())
+    px4 = ("127.0.0.1", 14580)
+    v.on_message(_from(px4, _position(90_000, 1.0)), now=100.0)
+    v.on_message(_from(px4, _position(4, 1.0)), now=100.02)  # rebooted: its clock starts again
+    assert v.rebooted and relay.references == [None] and len(v.flown) == 1
 
 
 def test_that_a_position_glitch_is_held_back_and_an_estimator_reset_is_taken_after_three_samples():
