@@ -105,6 +105,11 @@ class Reference:
     def end_pos_enu_m(self) -> tuple:
         return self._last
 
+    def positions(self, step_s: float = 0.05) -> np.ndarray:
+        """The reference's positions from t0 to its end every step_s (and at the end), (N, 3)."""
+        t = np.append(np.arange(self.t0_s, self.end_s, step_s), self.end_s)
+        return self._spline(t)
+
     def sample(self, t_s: float) -> Setpoint:
         if t_s <= self.t0_s:
             return Setpoint(t_s, self._first, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

@@ -111,6 +111,11 @@ class Scenario:
         }
         return hashlib.sha256(json.dumps(numbers, sort_keys=True).encode()).hexdigest()
 
+    def distance_outside_m(self, pos_enu_m) -> float:
+        """How far a point lies outside the region, m (0 inside)."""
+        p = np.asarray(pos_enu_m, dtype=float)
+        return float(np.linalg.norm(p - np.clip(p, self.region_lo_m, self.region_hi_m)))
+
     @property
     def flight_duration_s(self) -> float:
         """How long a flight lasts: the plan's T + 1 steps of dt_s."""

@@ -71,16 +71,6 @@ class Ending(enum.Enum):
     PILOT = "leave it to the pilot"  # finish while the pilot has the vehicle
 
 
-def _densify(waypoints, step_m: float = 0.1) -> np.ndarray:
-    """The polyline through the waypoints, sampled every step_m or closer, (N, 3)."""
-    pts = [np.asarray(waypoints[0], dtype=float)]
-    for a, b in zip(waypoints[:-1], waypoints[1:]):
-        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-        n = max(1, int(math.ceil(np.linalg.norm(b - a) / step_m)))
-        pts.extend(a + (b - a) * (i / n) for i in range(1, n + 1))
-    return np.array(pts)
-
-
 class TeachingLoop:
     """Flights, their decisions and the failure handling, from the journal's state to landing."""
 
@@ -370,11 +360,10 @@ class TeachingLoop:
         snap = self.vehicle.snapshot
         if snap is None:
             return
-        here = np.asarray(snap.pos_enu_m, dtype=float)
-        out_m = float(np.linalg.norm(here - np.clip(here, self.scenario.region_lo_m, self.scenario.region_hi_m)))
+        out_m = self.scenario.distance_outside_m(snap.pos_enu_m)
         if out_m > LEFT_REGION_WARN_M and not self.outside_region:
             self.outside_region = True
-            self.store.event("left_region", f"{out_m:.2f} m out at {np.round(here, 2).tolist()}")
+            self.store.event("left_region", f"{out_m:.2f} m out at {np.round(snap.pos_enu_m, 2).tolist()}")
             self.announcer.say(SEV_WARNING, f"vehicle {out_m:.1f} m out of the region"[:50])
         elif out_m <= 0.5 * LEFT_REGION_WARN_M:
             self.outside_region = False
@@ -394,11 +383,11 @@ class TeachingLoop:
             if self.stop.wait(0.1):
                 raise SessionEnded(pr.Action.ABORT)
         here = np.asarray(self.vehicle.snapshot.pos_enu_m, dtype=float)
-        outside_m = float(np.linalg.norm(here - np.clip(here, self.scenario.region_lo_m, self.scenario.region_hi_m)))
+        outside_m = self.scenario.distance_outside_m(here)
         if outside_m > self.args.max_takeover_m:  # before anything is sent to the vehicle
             raise HandshakeRefused(f"vehicle {outside_m:.0f} m off the region")
-        waypoints, _ = self._to_start(here)
-        if not path_clear_of_frames(self.scenario, _densify(waypoints)):  # e.g. landed under a gate's frame
+        waypoints, speed = self._to_start(here)
+        if not path_clear_of_frames(self.scenario, min_jerk_path(waypoints, 0.0, speed).positions()):  # under a gate
             raise HandshakeRefused("the way up to the start crosses a gate frame: move the vehicle clear")
         self.streamer.set_reference(hold(here, ground_ok=True))  # on the ground: stays there
         self._warm_up()

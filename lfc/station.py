@@ -32,7 +32,6 @@ RESEND_S = 0.25  # resend an unacknowledged press after this long (wall)
 MAX_TRIES = 8
 MAX_REISSUES = 4  # a press denied because its sequence number is another press's is sent again under a new one
 REISSUE_JUMP = (1 << 12, 1 << 16)  # ... that far ahead (random): away from the other station's numbers
-COMPANION_SYS_ID = 1  # the vehicle's system (companion.vehicle.VEHICLE_SYS_ID; not imported: it pulls in scipy)
 MAX_THETA = 64  # theta0 .. theta63: a NAMED_VALUE_FLOAT "theta<i>" beyond is not the companion's
 MAX_TEXTS = 256  # STATUSTEXT lines kept (the newest)
 MAX_ACKS = 1024  # COMMAND_ACKs kept (the newest), and ACKs of this station's presses between drains
@@ -179,7 +178,7 @@ class Station:
     def trusted_ack(self, msg) -> bool:
         """Whether a COMMAND_ACK is the companion's: from 1/191 and, when this station signs, signed
         with its key (the endpoint also lets unsigned messages through, for the vehicle's telemetry)."""
-        if (msg.get_srcSystem(), msg.get_srcComponent()) != (COMPANION_SYS_ID, pr.COMPANION_COMP_ID):
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (pr.COMPANION_SYS_ID, pr.COMPANION_COMP_ID):
             return False
         return not self.signing or bool(getattr(msg, "_signed", False))
 

@@ -9,7 +9,8 @@ from companion.keys import Key
 from companion.link import Endpoint, command_ack, mavlink, statustext
 from companion.vehicle import VEHICLE_SYS_ID
 from lfc.gcs import Gcs, Press
-from lfc.station import COMPANION_SYS_ID, MAX_ACKS, MAX_CONTROL_ACKS, MAX_TEXTS, Station
+from companion.protocol import COMPANION_SYS_ID
+from lfc.station import MAX_ACKS, MAX_CONTROL_ACKS, MAX_TEXTS, Station
 
 KEY = bytes(range(32))
 
