@@ -8,7 +8,9 @@ and presses it after a human reaction time. Where the last flight landed off the
 it corrects that in the next flight (a person who has just watched the drone fall short
 knows it will again), one key for each axis it missed on (short and low: W, then up), and
 it then does not press the opposite of such a key at a gate (no "lower" at gate A in a flight
-after one that landed low: it fixes the landing first). Each
+after one that landed low: it fixes the landing first), nor, at a gate the last flight passed,
+the opposite of the key a later gate that flight missed called for (no "lower" at A after a
+flight that passed A and went under B). Each
 gate and the landing are judged once per flight, so there are a few presses per flight at most.
 How a meant press comes out (slips, re-presses, double presses) is
 `companion.slips.OperatorModel`, seeded.
@@ -42,7 +44,7 @@ class TeachingPolicy:
 
     gate_lookahead_s: float = 0.7  # judges a gate when the drone is this long (at its speed) before it
     gate_margin_m: float = 0.3  # wants the crossing this far inside the opening's edges
-    landing_margin_m: float = 0.9  # a landing further than this (per axis) off the target is a miss
+    landing_margin_m: float = 2.0  # a landing further than this (per axis) off the target is a miss
     landing_press_s: float = 2.8  # a landing missed last flight is corrected from this time of the next
     landing_press_gap_s: float = 0.5  # one key per axis it missed on, largest miss first, this far apart
     landing_keys_max: int = 3  # axes corrected per landing (1: only the largest miss, as before 2026-12-18)
@@ -51,6 +53,9 @@ class TeachingPolicy:
     # a gate key opposite to a landing key of this flight (DOWN at a gate after a flight that landed
     # low) is not pressed: the person fixes the landing it remembers first (2026-12-18, see README)
     gate_yields_to_landing: bool = True
+    # ... nor, at a gate the last flight passed, a key opposite to the one a later gate it missed called
+    # for (no "lower" at A after a flight that passed A and went under B: it has to climb to B; 2026-12-18)
+    gate_yields_to_later_gates: bool = True
 
 
 class SimulatedOperator:
@@ -64,6 +69,7 @@ class SimulatedOperator:
         self.rng = np.random.default_rng(seed)
         self._gates = sorted(scenario.gates, key=lambda g: g.x_slab_m[0])
         self._landing_memory: list[Key] = []  # the landing keys the last flight called for
+        self._gate_memory: dict[str, Key | None] = {}  # per gate the last flight crossed: the key its miss called for
         self.start_flight()
 
     def start_flight(self) -> None:
@@ -74,6 +80,7 @@ class SimulatedOperator:
         self._last: TrajectorySample | None = None
         self._last_pos: np.ndarray | None = None
         self._accel = np.zeros(3)
+        self._path: list[np.ndarray] = []  # positions seen this flight
         self.intended_log: list[tuple[Key, float, str]] = []  # (key, time, reason) of meant presses
 
     def observe(self, sample: TrajectorySample) -> list[Press]:
@@ -82,6 +89,7 @@ class SimulatedOperator:
         vel = np.asarray(sample.vel_enu_m_s, dtype=float)
         if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
             self._last_pos = pos
+            self._path.append(pos)
             self._track_acceleration(sample.t_s, vel)
             decision = self._judge(sample.t_s, pos, vel)
             if decision is not None and self._intended < self.policy.max_presses_per_flight:
@@ -101,6 +109,7 @@ class SimulatedOperator:
         flight (a person who has just watched the same flight fall short knows it will)."""
         due, self._pending = self._pending, []
         self._landing_memory = [] if self._last_pos is None else self._landing_keys(self._last_pos)
+        self._gate_memory = self._gate_misses(self._path)
         return due
 
     # ------------------------------------------------------------------ judgement
@@ -137,11 +146,40 @@ class SimulatedOperator:
             key = self._gate_key(gate, self._extrapolate(pos, vel, t_cross))
             if key is not None and self.policy.gate_yields_to_landing and key.opposite in self._landing_memory:
                 return None
+            if key is not None and self._yields_to_later_gate(gate, key):
+                return None
             return (key, f"gate {gate.name}") if key is not None else None
         return None
 
-    def _gate_key(self, gate: Gate, crossing: np.ndarray) -> Key | None:
-        m = self.policy.gate_margin_m
+    def _yields_to_later_gate(self, gate: Gate, key: Key) -> bool:
+        """Whether `key` at `gate` is held back: the last flight passed this gate and missed a later
+        one the other way (it passed A and went under B, so no "lower" at A now)."""
+        if not self.policy.gate_yields_to_later_gates:
+            return False
+        if gate.name not in self._gate_memory or self._gate_memory[gate.name] is not None:
+            return False  # this gate was missed, or not reached, last flight
+        return any(self._gate_memory.get(g.name) is key.opposite
+                   for g in self._gates if g.x_slab_m[0] > gate.x_slab_m[0])
+
+    def _gate_misses(self, path: list[np.ndarray]) -> dict[str, Key | None]:
+        """For each gate whose front face the flight seen crossed: the key towards the opening at the
+        crossing if it lay outside the opening, else None (passed)."""
+        out: dict[str, Key | None] = {}
+        if len(path) < 2:
+            return out
+        p = np.array(path)
+        for gate in self._gates:
+            x0 = gate.x_slab_m[0]
+            after = np.flatnonzero(p[:, 0] >= x0)
+            if len(after) == 0 or after[0] == 0:
+                continue
+            i = int(after[0])
+            w = (x0 - p[i - 1, 0]) / max(p[i, 0] - p[i - 1, 0], 1e-9)
+            out[gate.name] = self._gate_key(gate, p[i - 1] + w * (p[i] - p[i - 1]), margin_m=0.0)
+        return out
+
+    def _gate_key(self, gate: Gate, crossing: np.ndarray, margin_m: float | None = None) -> Key | None:
+        m = self.policy.gate_margin_m if margin_m is None else margin_m
         (ylo, yhi), (zlo, zhi) = gate.opening_y_m, gate.opening_z_m
         if crossing[2] > zhi - m:
             return Key.DOWN

@@ -68,7 +68,7 @@ def test_that_a_flight_through_both_openings_that_lands_on_target_gets_no_press(
 
 @pytest.mark.parametrize("miss_enu_m, key", [((0.0, 0.0, -3.0), Key.UP), ((-2.0, 0.0, 0.0), Key.W),
                                              ((0.0, 1.5, 0.0), Key.D),
-                                             ((-0.8, 0.0, -0.8), Key.W)])  # 1.13 m off, no axis past 0.9 m
+                                             ((-0.8, 0.0, -0.8), Key.W)])  # 1.13 m off, no axis past the margin
 def test_that_a_landing_off_target_is_corrected_at_the_landing_press_time_of_the_next_flight(miss_enu_m, key):
     teacher = _teacher()
     landed = SCENARIO.target_pos_enu_m + np.array(miss_enu_m)
@@ -81,7 +81,7 @@ def test_that_a_landing_off_target_is_corrected_at_the_landing_press_time_of_the
 
 def test_that_a_landing_off_on_two_axes_gets_both_keys_largest_miss_first():
     teacher = _teacher()
-    landed = SCENARIO.target_pos_enu_m + np.array([-1.2, 0.3, -2.0])  # short and low, y within the margin
+    landed = SCENARIO.target_pos_enu_m + np.array([-2.4, 0.3, -3.0])  # short and low, y within the margin
     inside = _straight(**THROUGH, end_enu_m=landed)
     _fly(teacher, inside)
     presses = _fly(teacher, inside)
@@ -131,3 +131,21 @@ def test_that_non_finite_samples_are_skipped_not_judged():
     # judged on the first finite sample after them, still before the gate (a NaN crossing gives no key)
     assert presses[0].key is Key.DOWN and teacher.intended_log[0][2] == "gate A"
     assert all(np.isfinite(p.t_s) for p in presses)
+
+
+@pytest.mark.parametrize("yields", [True, False])
+def test_that_after_a_flight_under_gate_b_a_gate_a_that_passed_gets_no_descend_press(yields):
+    # a person who watched the drone pass A and go under B does not ask for lower at A next time: it
+    # has to climb to B (7-D held-out seeds 20-59 / 60-99 learnt 28 -> 30 / 25 -> 27 of 40; 4-D unchanged)
+    teacher = _teacher(gate_yields_to_later_gates=yields)
+    target = SCENARIO.target_pos_enu_m
+    _fly(teacher, _straight(-0.5, 7.0, end_enu_m=target))  # A passed at z 7, B (z 8.5-13) missed low
+    assert [key for key, _, _ in teacher.intended_log] == [Key.UP]  # judged at B
+    high_at_a = _straight(-0.5, 8.9, climb=1.85 / 15.0, end_enu_m=target)  # 0.1 m under A's top, B's middle
+    _fly(teacher, high_at_a)
+    assert ((Key.DOWN, "gate A") in [(key, why) for key, _, why in teacher.intended_log]) is not yields
+    assert len(teacher.intended_log) == (0 if yields else 1)
+    missed_a = _teacher(gate_yields_to_later_gates=yields)  # the last flight missed A too: A's key as always
+    _fly(missed_a, _straight(-0.5, 4.0, end_enu_m=target))  # under A and under B
+    _fly(missed_a, high_at_a)
+    assert [(key, why) for key, _, why in missed_a.intended_log] == [(Key.DOWN, "gate A")]
