@@ -136,6 +136,7 @@ def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol
     if h.ndim != 2 or b.shape != (h.shape[0],) or not (np.all(np.isfinite(h)) and np.all(np.isfinite(b))):
         raise MVEError(f"mve needs H (m, n) and b (m,) of finite numbers, got {h.shape} and {b.shape}")
     m, n = h.shape
+    h, b = _unit_rows(h, b)
     basis = _BASES.get(n)
     if basis is None:
         basis = _BASES[n] = _Basis(n)
@@ -149,22 +150,87 @@ def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol
     return Ellipsoid(centre=d, shape=basis.mat(e), newton_steps=steps)
 
 
+def _unit_rows(h, b) -> tuple[np.ndarray, np.ndarray]:
+    """The same polytope with rows of unit length: the Chebyshev LP's tolerances are absolute, so a
+    row of length 1e-8 would be solved to nothing. Rows already of unit length to 1e-9 (the
+    learner's cuts and box) are left untouched, bit for bit. MVEError for a zero row."""
+    norms = np.linalg.norm(h, axis=1)
+    if not np.all(np.isfinite(norms)):  # finite entries whose norm overflows (1e308): what scipy's LP refused before
+        raise ValueError("a constraint row of H is too large to scale")
+    if not np.all(norms > 0):
+        raise MVEError("a constraint row of H is zero")
+    off = np.abs(norms - 1.0) > 1e-9
+    if not off.any():
+        return h, b
+    scale = np.where(off, norms, 1.0)
+    return h / scale[:, None], b / scale
+
+
 ROUGH_GAP_TOL = 0.1  # the rough ellipsoid a failed solve retries in the coordinates of
 
 
-def _whitened(h, b, gap_tol, max_newton) -> Ellipsoid:
+def _whitened(h, b, gap_tol, max_newton, depth: int = 0) -> Ellipsoid:
     """The solve again in the coordinates z of a rough ellipsoid, theta = d0 + E0 z: on a polytope
     thinner than about 1e-6 in one direction the Newton system in theta is too anisotropic and the
-    full-accuracy solve fails, while in z the polytope is round. MVEError if the rough solve fails."""
-    rough = mve(h, b, gap_tol=ROUGH_GAP_TOL, max_newton=max_newton, whiten=False)
-    e0 = rough.shape
-    inner = mve(h @ e0, b - h @ rough.centre, gap_tol=gap_tol, max_newton=max_newton, whiten=False)
+    full-accuracy solve fails, while in z the polytope is round. The rough ellipsoid is a rough
+    solve (gap ROUGH_GAP_TOL); where that fails too (slabs 1e-8 thin and less), the Dikin ellipsoid
+    at the Chebyshev centre (`_dikin`), and the solve in z is whitened once more if it still fails.
+    MVEError if the polytope is empty or every try fails."""
+    try:
+        rough = mve(h, b, gap_tol=ROUGH_GAP_TOL, max_newton=max_newton, whiten=False)
+        d0, e0, steps = rough.centre, rough.shape, rough.newton_steps
+    except MVEError:
+        d0, e0 = _dikin(h, b)
+        steps = 0
+    h_z, b_z = _unit_rows(h @ e0, b - h @ d0)
+    try:
+        inner = mve(h_z, b_z, gap_tol=gap_tol, max_newton=max_newton, whiten=False)
+    except MVEError:
+        if depth >= MAX_WHITENING_DEPTH:
+            raise
+        inner = _whitened(h_z, b_z, gap_tol, max_newton, depth + 1)
     # the ellipsoid {d0 + E0 (E1 w + d1)}: shape sqrt(A A^T) = U S U^T for A = E0 E1 = U S V^T (the SVD
     # of A itself: squaring it first would lose the thin direction's width to rounding)
     u_mat, sing, _ = np.linalg.svd(e0 @ inner.shape)
     shape = (u_mat * sing) @ u_mat.T
-    return Ellipsoid(centre=rough.centre + e0 @ inner.centre, shape=0.5 * (shape + shape.T),
-                     newton_steps=rough.newton_steps + inner.newton_steps)
+    return Ellipsoid(centre=d0 + e0 @ inner.centre, shape=0.5 * (shape + shape.T),
+                     newton_steps=steps + inner.newton_steps)
+
+
+MAX_WHITENING_DEPTH = 2  # whitenings of an already whitened polytope
+
+
+def _dikin(h, b) -> tuple[np.ndarray, np.ndarray]:
+    """(c, M^-1/2) for the analytic centre c (the minimiser of -sum log s_i, slacks s = b - H c)
+    and M = sum_i h_i h_i^T / s_i^2: {c + M^-1/2 w : |w| <= 1} is the Dikin ellipsoid there, inside
+    the polytope and within a factor m of it in every direction, so its coordinates make the
+    polytope round. Damped Newton steps 1 / (1 + decrement) from the Chebyshev centre (each stays
+    inside, the barrier being self-concordant); each step and M^-1/2 are least-squares and SVD
+    solves on H / s, not on M, whose eigenvalues would span the square of the anisotropy.
+    MVEError if the polytope has no interior or is unbounded."""
+    centre, radius = chebyshev_centre(h, b)
+    if not radius > 0 or not np.all(b - h @ centre > 0):
+        raise MVEError("the polytope is empty (or has no interior)")
+    ones = np.ones(len(b))
+    for _ in range(ANALYTIC_CENTRE_STEPS):
+        scaled = h / (b - h @ centre)[:, None]
+        step = -np.linalg.lstsq(scaled, ones, rcond=None)[0]
+        decrement = float(np.linalg.norm(scaled @ step))
+        if not math.isfinite(decrement):
+            raise MVEError("non-finite step towards the analytic centre")
+        centre = centre + step / (1.0 + decrement)
+        if decrement < 1e-6:
+            break
+    slack = b - h @ centre
+    if not np.all(slack > 0):
+        raise MVEError("no strictly feasible start (the polytope is too thin)")
+    _, sing, vt = np.linalg.svd(h / slack[:, None], full_matrices=False)
+    if len(sing) < h.shape[1] or not np.all(sing > 1e-300):
+        raise MVEError("the polytope is unbounded (its rows do not span the space)")
+    return centre, (vt.T / sing) @ vt
+
+
+ANALYTIC_CENTRE_STEPS = 100  # damped Newton steps: quadratic convergence once the decrement is below 1/4
 
 
 # Barrier schedule. t grows by T_FACTOR each time the centring of the current stage is

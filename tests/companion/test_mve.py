@@ -138,10 +138,12 @@ def _thin_slab(seed: int, width: float):
     return h, b, normal, np.eye(4) + (width - 1) * np.outer(normal, normal)
 
 
-@pytest.mark.parametrize("seed,width", [(2, 1e-6), (0, 1e-7)])
+@pytest.mark.parametrize("seed,width", [(2, 1e-6), (0, 1e-7), (0, 1e-8), (2, 1e-8)])
 def test_that_a_slab_a_micrometre_thin_has_its_ellipsoid(seed, width):
     # found in review: a non-empty slab 1e-6 or 1e-7 thick ended in "non-descent Newton step" and the
-    # learner rejected a consistent cut; the solve is now tried again in a rough ellipsoid's coordinates
+    # learner rejected a consistent cut; the solve is now tried again in a rough ellipsoid's coordinates.
+    # From 1e-8 the rough solve failed too (stop 17); now the Dikin ellipsoid at the analytic centre
+    # gives the coordinates (its rows rescaled to unit length: the LP's tolerances are absolute)
     from companion.cost import cost_family
     from companion.hyperplane import Hyperplane
     from companion.learner import Learner
@@ -152,6 +154,26 @@ def test_that_a_slab_a_micrometre_thin_has_its_ellipsoid(seed, width):
     assert np.linalg.slogdet(got.shape)[1] == pytest.approx(np.linalg.slogdet(ref.shape)[1] + np.log(width), abs=1e-6)
     assert abs(normal @ (got.centre - m @ ref.centre)) <= 1e-3 * width
     assert np.max(np.linalg.norm(h @ got.shape, axis=1) + h @ got.centre - b) <= 1e-12  # inside
+    learner = Learner(cost_family("4d"), max_effort_cosine=2.0)
+    outcomes = [learner.add_cut(Hyperplane(h[i], float(b[i]))) for i in range(8, len(b))]
+    assert all(o.accepted for o in outcomes), [o.reason for o in outcomes]
+
+
+@pytest.mark.parametrize("seed,width", [(1, 1e-9), (3, 1e-9), (0, 1e-10), (3, 1e-10)])
+def test_that_a_slab_a_nanometre_thin_has_its_ellipsoid_inside_it(seed, width):
+    # below 1e-8 the reference in round coordinates is itself no better than the slab's width (its centre
+    # lies at 1e8-1e10 there), so this checks what is certain: a solve, inside, the right volume
+    from companion.cost import cost_family
+    from companion.hyperplane import Hyperplane
+    from companion.learner import Learner
+
+    h, b, normal, m = _thin_slab(seed, width)
+    got = mve(h, b)
+    ref = mve(h @ m, b)
+    assert np.linalg.slogdet(got.shape)[1] == pytest.approx(np.linalg.slogdet(ref.shape)[1] + np.log(width), abs=1e-5)
+    assert np.max(np.linalg.norm(h @ got.shape, axis=1) + h @ got.centre - b) <= 1e-12  # inside
+    slab_margins = b[8:10] - h[8:10] @ got.centre  # the slab's two faces
+    assert np.all(slab_margins > 0) and np.all(slab_margins < width)
     learner = Learner(cost_family("4d"), max_effort_cosine=2.0)
     outcomes = [learner.add_cut(Hyperplane(h[i], float(b[i]))) for i in range(8, len(b))]
     assert all(o.accepted for o in outcomes), [o.reason for o in outcomes]
