@@ -128,8 +128,9 @@ def mve(h: np.ndarray, b: np.ndarray, start: Ellipsoid | None = None, *, gap_tol
 
     `start`, if given and strictly inside, is the warm start (e.g. the last ellipsoid
     shrunk into a new cut); otherwise a Chebyshev ball (one LP) is. If the solve fails, it is
-    tried again in the coordinates of a rough ellipsoid (`whiten`, see `_whitened`). MVEError if
-    the polytope is empty or has no interior, or if H, b are malformed.
+    tried again in the coordinates of a rough ellipsoid (`whiten`, see `_whitened`). Rows not of
+    unit length are rescaled first (`_unit_rows`). MVEError if the polytope is empty or has no
+    interior, or if H, b are malformed (ValueError for a row whose length overflows).
     """
     h = np.asarray(h, dtype=float)
     b = np.asarray(b, dtype=float)
@@ -174,7 +175,7 @@ def _whitened(h, b, gap_tol, max_newton, depth: int = 0) -> Ellipsoid:
     thinner than about 1e-6 in one direction the Newton system in theta is too anisotropic and the
     full-accuracy solve fails, while in z the polytope is round. The rough ellipsoid is a rough
     solve (gap ROUGH_GAP_TOL); where that fails too (slabs 1e-8 thin and less), the Dikin ellipsoid
-    at the Chebyshev centre (`_dikin`), and the solve in z is whitened once more if it still fails.
+    at the analytic centre (`_dikin`), and the solve in z is whitened once more if it still fails.
     MVEError if the polytope is empty or every try fails."""
     try:
         rough = mve(h, b, gap_tol=ROUGH_GAP_TOL, max_newton=max_newton, whiten=False)
