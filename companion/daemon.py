@@ -47,8 +47,6 @@ from companion.teaching_loop import MAX_TAKEOVER_OUTSIDE_M, TeachingLoop
 from companion.update import Update
 from companion.vehicle import VEHICLE_COMP_ID, VEHICLE_SYS_ID, Vehicle
 
-MAX_FLIGHTS = 10_000  # --max-flights' upper bound (lfc demo checks it too, before starting anything)
-
 log = logging.getLogger("lfc.companion")
 TRACK_SLACK_S = 30.0  # flown positions kept beyond a flight's duration (its lead, grace and slow telemetry)
 
@@ -199,8 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     from companion.scenario import ScenarioError, load_scenario
     from companion.session import TeachingSession
 
-    if not 1 <= args.max_flights <= MAX_FLIGHTS:
-        print(f"lfc companion: error: --max-flights must be in 1..{MAX_FLIGHTS}", file=sys.stderr)
+    if not 1 <= args.max_flights <= pr.MAX_FLIGHTS:
+        print(f"lfc companion: error: --max-flights must be in 1..{pr.MAX_FLIGHTS}", file=sys.stderr)
         return 2
     try:
         correction_filter = (CorrectionFilter.load(args.filter_model or DEFAULT_MODEL_PATH) if args.filter == "on"

@@ -25,6 +25,7 @@ from companion.keys import Key
 
 MAV_CMD_USER_1 = 31010  # a key press
 MAV_CMD_USER_2 = 31011  # session control
+MAX_FLIGHTS = 10_000  # flights a session may have (lfc companion / lfc demo --max-flights' upper bound)
 COMPANION_SYS_ID = 1  # the companion speaks as a component of the vehicle's system (PX4's MAV_SYS_ID)
 COMPANION_COMP_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 GCS_SYS_ID = 255

@@ -78,7 +78,6 @@ class SimulatedOperator:
         self._pending: list[Press] = []
         self._intended = 0
         self._last: TrajectorySample | None = None
-        self._last_pos: np.ndarray | None = None
         self._accel = np.zeros(3)
         self._path: list[np.ndarray] = []  # positions seen this flight
         self.intended_log: list[tuple[Key, float, str]] = []  # (key, time, reason) of meant presses
@@ -88,7 +87,6 @@ class SimulatedOperator:
         pos = np.asarray(sample.pos_enu_m, dtype=float)
         vel = np.asarray(sample.vel_enu_m_s, dtype=float)
         if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
-            self._last_pos = pos
             self._path.append(pos)
             self._track_acceleration(sample.t_s, vel)
             decision = self._judge(sample.t_s, pos, vel)
@@ -108,7 +106,7 @@ class SimulatedOperator:
         The operator also notes where it landed: a miss is corrected early in the next
         flight (a person who has just watched the same flight fall short knows it will)."""
         due, self._pending = self._pending, []
-        self._landing_memory = [] if self._last_pos is None else self._landing_keys(self._last_pos)
+        self._landing_memory = self._landing_keys(self._path[-1]) if self._path else []
         self._gate_memory = self._gate_misses(self._path)
         return due
 

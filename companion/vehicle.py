@@ -21,7 +21,7 @@ from companion.offboard import Streamer, VehicleSnapshot, ned_to_enu
 
 log = logging.getLogger("lfc.companion")
 
-VEHICLE_SYS_ID = 1
+VEHICLE_SYS_ID = pr.COMPANION_SYS_ID  # the autopilot's system, which the companion is a component of
 VEHICLE_COMP_ID = 1
 VEHICLE_LOST_S = 2.0  # wall: no telemetry for this long -> vehicle link lost
 REBOOT_JUMP_MS = 1000  # the vehicle's clock going back by more than this: it rebooted

@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `lfc demo`."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    from companion.daemon import MAX_FLIGHTS
+    from companion.protocol import MAX_FLIGHTS  # light: not the daemon (planner, scipy, osqp)
 
     if not (0 < args.speed <= 50 and 0 <= args.slip_rate <= 1 and 1 <= args.max_flights <= MAX_FLIGHTS):
         print(f"lfc demo: error: --speed in (0, 50], --slip-rate in [0, 1], --max-flights in 1..{MAX_FLIGHTS}",
