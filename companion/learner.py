@@ -10,6 +10,13 @@ few tenths of a second of a flight, where u_t hardly moves the positions any mor
 eq. 6 half-space says how costly thrust is and nothing about where to fly (measured: with
 such cuts applied, an early one often pins the effort weight and blocks the task; see
 README.md, "Late presses"). `undo` removes the last applied cut; `reset` returns to Omega_0.
+
+A flight's cuts are applied together (`add_cuts`): one ellipsoid solve for Omega_k and all of
+them, not one per cut (a flight's 2-3 cuts cost one solve; measured in README.md). The session's
+cuts pass through theta_k, the centre of the current ellipsoid, so together they leave an interior
+unless two are opposite; only where that solve fails are they applied one by one, which finds the
+cut that would empty Omega_k. The ellipsoids between a flight's cuts are solved only if
+an `undo` needs one.
 """
 from __future__ import annotations
 
@@ -45,7 +52,8 @@ class Learner:
         self._box_h = np.vstack([np.eye(r), -np.eye(r)])
         self._box_b = np.concatenate([family.omega0_hi, -family.omega0_lo])
         self.cuts: list[Hyperplane] = []
-        self._ellipsoids: list[Ellipsoid] = [self._box_ellipsoid()]
+        # the ellipsoid after each cut (entry 0: Omega_0's); None inside a flight's cuts until an undo needs it
+        self._ellipsoids: list[Ellipsoid | None] = [self._box_ellipsoid()]
 
     def _box_ellipsoid(self) -> Ellipsoid:
         half = 0.5 * (self.family.omega0_hi - self.family.omega0_lo)
@@ -54,11 +62,15 @@ class Learner:
     @property
     def theta(self) -> np.ndarray:
         """theta_k: the centre of the current ellipsoid."""
-        return self._ellipsoids[-1].centre.copy()
+        return self.ellipsoid.centre.copy()
 
     @property
     def ellipsoid(self) -> Ellipsoid:
         """The maximum-volume ellipsoid inscribed in Omega_k."""
+        if self._ellipsoids[-1] is None:  # an undo inside a flight's cuts: solve it now
+            h, b = self.polytope()
+            start = next(e for e in reversed(self._ellipsoids) if e is not None)
+            self._ellipsoids[-1] = mve(h, b, start=start)
         return self._ellipsoids[-1]
 
     @property
@@ -74,13 +86,21 @@ class Learner:
         b = np.concatenate([self._box_b, [c.offset for c in self.cuts]])
         return h, b
 
-    def add_cut(self, cut: Hyperplane) -> CutOutcome:
-        """Intersect Omega_k with the cut, unless that would empty it."""
+    def _refusal(self, cut: Hyperplane) -> str | None:
+        """Why the cut is not applied whatever Omega_k is (malformed, or it bounds only the effort
+        weight), or None."""
         if cut.normal.shape != (self.family.dim,) or not (
                 np.all(np.isfinite(cut.normal)) and np.isfinite(cut.offset)):
-            return CutOutcome(cut, False, "malformed cut (wrong dimension or not finite)")
+            return "malformed cut (wrong dimension or not finite)"
         if abs(float(cut.normal @ self._effort_axis)) >= self.max_effort_cosine * np.linalg.norm(cut.normal):
-            return CutOutcome(cut, False, "late: bounds only the effort weight")
+            return "late: bounds only the effort weight"
+        return None
+
+    def add_cut(self, cut: Hyperplane) -> CutOutcome:
+        """Intersect Omega_k with the cut, unless that would empty it."""
+        refusal = self._refusal(cut)
+        if refusal is not None:
+            return CutOutcome(cut, False, refusal)
         h, b = self.polytope()
         h, b = np.vstack([h, cut.normal]), np.append(b, cut.offset)
         try:
@@ -97,8 +117,22 @@ class Learner:
         return CutOutcome(cut, True, "applied")
 
     def add_cuts(self, cuts: list[Hyperplane]) -> list[CutOutcome]:
-        """Apply cuts one by one (each checked against those applied before it)."""
-        return [self.add_cut(c) for c in cuts]
+        """Apply a flight's cuts: one ellipsoid solve for Omega_k and all the cuts that are not
+        refused; one by one (each checked against those applied before it) if that fails."""
+        refusals = [self._refusal(c) for c in cuts]
+        valid = [c for c, why in zip(cuts, refusals) if why is None]
+        if len(valid) < 2:
+            return [self.add_cut(c) for c in cuts]
+        h, b = self.polytope()
+        h = np.vstack([h] + [c.normal for c in valid])
+        b = np.concatenate([b, [c.offset for c in valid]])
+        try:
+            ellipsoid = mve(h, b, start=self.ellipsoid)
+        except (ValueError, MVEError):  # some cut empties Omega_k (or the solve failed): find which
+            return [self.add_cut(c) for c in cuts]
+        self.cuts.extend(valid)
+        self._ellipsoids.extend([None] * (len(valid) - 1) + [ellipsoid])
+        return [CutOutcome(c, why is None, why or "applied") for c, why in zip(cuts, refusals)]
 
     def undo(self) -> Hyperplane | None:
         """Remove the last applied cut; returns it (None if there was none)."""
@@ -112,7 +146,19 @@ class Learner:
         self.cuts.clear()
         del self._ellipsoids[1:]
 
-    def restore(self, cuts: list[Hyperplane]) -> list[CutOutcome]:
-        """Rebuild Omega_k from a journal of applied cuts (resume after a restart)."""
+    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None) -> list[CutOutcome]:
+        """Rebuild Omega_k from a journal of applied cuts (resume after a restart): the cuts of
+        one flight (consecutive equal entries of `flights`) together, as `add_cuts` applied them,
+        so theta_k is the one solved before the restart; without `flights`, one by one."""
         self.reset()
-        return self.add_cuts(cuts)
+        if flights is None:
+            return [self.add_cut(c) for c in cuts]
+        if len(flights) != len(cuts):
+            raise ValueError(f"restore: {len(cuts)} cuts but {len(flights)} flight numbers")
+        outcomes: list[CutOutcome] = []
+        start = 0
+        for end in range(1, len(cuts) + 1):
+            if end == len(cuts) or flights[end] != flights[start]:
+                outcomes += self.add_cuts(cuts[start:end])
+                start = end
+        return outcomes

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
+from scipy.linalg import lapack
 
 
 class MVEError(RuntimeError):
@@ -279,11 +280,11 @@ def _path(h, b, basis, d, e, t, t_final, budget) -> tuple[np.ndarray, np.ndarray
     Newton step reuses them (`steps` counts the Hessians built)."""
     n = len(d)
     emat = basis.mat(e)
-    logdet, logs, w, nw, s = _barrier_parts(h, b, d, emat)
+    logdet, logs, w, nw, s, chol = _barrier_parts(h, b, d, emat)
     steps = 0
     while steps < budget:
         steps += 1
-        einv = np.linalg.inv(emat)
+        einv = lapack.dpotrs(chol, basis.eye, lower=1)[0]  # E^-1 from E's Cholesky factor
         uvec = basis.grad_norms(w, h) / nw[:, None]  # d |E h_i| / d vech E, (m, p)
         inv_s = 1.0 / s
         jac = np.empty((len(s), n + basis.p))
@@ -300,10 +301,7 @@ def _path(h, b, basis, d, e, t, t_final, budget) -> tuple[np.ndarray, np.ndarray
             grad[n:] += t * grad_ld
             hess = hess_s.copy()
             hess[n:, n:] += t * hess_ld
-            try:
-                delta = -np.linalg.solve(hess, grad)
-            except np.linalg.LinAlgError:
-                raise MVEError("singular Newton system in the ellipsoid solver") from None
+            delta = _newton_step(hess, grad)
             decrement = float(-grad @ delta)
             if not (decrement >= 0 and math.isfinite(decrement)):
                 raise MVEError("non-descent Newton step in the ellipsoid solver")
@@ -330,19 +328,31 @@ def _path(h, b, basis, d, e, t, t_final, budget) -> tuple[np.ndarray, np.ndarray
                 return d, e, steps  # no progress left at rounding level
             raise MVEError("line search failed in the ellipsoid solver")
         d, e, emat = d_new, e_new, emat_new
-        logdet, logs, w, nw, s = parts
+        logdet, logs, w, nw, s, chol = parts
     raise MVEError(f"maximum-volume ellipsoid: no convergence in {budget} Newton steps")
 
 
-def _barrier_parts(h, b, d, emat):
-    """(log det E, sum log s_i, E h_i, |E h_i|, s) at (d, E), or None outside the domain."""
+def _newton_step(hess, grad) -> np.ndarray:
+    """-hess^-1 grad: a Cholesky solve (LAPACK directly; numpy's wrappers cost more than the
+    solve at this size), LU where the matrix is not numerically positive definite."""
+    _, delta, info = lapack.dposv(hess, grad)
+    if info == 0:
+        return -delta
     try:
-        chol = np.linalg.cholesky(emat)
+        return -np.linalg.solve(hess, grad)
     except np.linalg.LinAlgError:
+        raise MVEError("singular Newton system in the ellipsoid solver") from None
+
+
+def _barrier_parts(h, b, d, emat):
+    """(log det E, sum log s_i, E h_i, |E h_i|, s, the Cholesky factor of E) at (d, E), or None
+    outside the domain."""
+    chol, info = lapack.dpotrf(emat, lower=1)
+    if info != 0 or not np.all(np.isfinite(chol)):
         return None
     w = h @ emat
     nw = np.sqrt((w * w).sum(1))
     s = b - h @ d - nw
     if not np.all(s > 0):
         return None
-    return 2.0 * float(np.log(np.diagonal(chol)).sum()), float(np.log(s).sum()), w, nw, s
+    return 2.0 * float(np.log(np.diagonal(chol)).sum()), float(np.log(s).sum()), w, nw, s, chol

@@ -365,13 +365,21 @@ class Store:
 
     def active_cuts(self) -> list[Hyperplane]:
         """The applied cuts still in force, in the order they were applied."""
-        rows = self._read("SELECT id, normal, offset, steps FROM cuts WHERE active = 1 ORDER BY id")
+        return self.active_cuts_with_flights()[0]
+
+    def active_cuts_with_flights(self) -> tuple[list[Hyperplane], list[int]]:
+        """`active_cuts` and the flight each was made in (`Learner.restore` applies a flight's
+        cuts together, as they were applied)."""
+        rows = self._read("SELECT id, normal, offset, steps, flight FROM cuts WHERE active = 1 ORDER BY id")
 
         def cut(row):
-            _, n, o, s = row
-            return Hyperplane(np.array(json.loads(n), dtype=float), float(o), tuple(map(int, json.loads(s))))
+            _, n, o, s, flight = row
+            if not isinstance(flight, int) or isinstance(flight, bool):
+                raise ValueError(f"flight {flight!r} is not a flight number")
+            return Hyperplane(np.array(json.loads(n), dtype=float), float(o), tuple(map(int, json.loads(s)))), flight
 
-        return [self._parse(f"cut {r[0]}", cut, r) for r in rows]
+        parsed = [self._parse(f"cut {r[0]}", cut, r) for r in rows]
+        return [c for c, _ in parsed], [k for _, k in parsed]
 
     def undo_cut(self) -> bool:
         """Deactivate the last active cut; False if there is none."""

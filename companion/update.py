@@ -118,7 +118,7 @@ class Update:
 
     def relearn(self) -> None:
         """Undo / reset: rebuild Omega_k from the journal's active cuts and re-plan."""
-        self.session.learner.restore(self.store.active_cuts())
+        self.session.learner.restore(*self.store.active_cuts_with_flights())
         self.replan_or_keep()
         self.announcer.publish_theta()
 
@@ -159,9 +159,9 @@ class Update:
     def resume(self) -> int:
         """Rebuild the session from the journal; returns the next flight number."""
         flights = self.store.flights()
-        cuts = self.store.active_cuts()
+        cuts, cut_flights = self.store.active_cuts_with_flights()
         if cuts:
-            outcomes = self.session.learner.restore(cuts)
+            outcomes = self.session.learner.restore(cuts, cut_flights)
             bad = [o for o in outcomes if not o.accepted]
             if bad:
                 log.warning("resume: %d journaled cuts no longer apply", len(bad))

@@ -8,6 +8,7 @@ from companion.cost import cost_family
 from companion.hyperplane import Hyperplane, correction_cut
 from companion.keys import Key
 from companion.learner import Learner
+from companion.mve import mve
 from companion.planner import Planner
 from companion.scenario import load_scenario
 
@@ -130,6 +131,99 @@ def test_that_restore_rebuilds_the_same_theta_from_the_cuts():
     outcomes = fresh.restore(cuts)
     assert all(o.accepted for o in outcomes)
     np.testing.assert_allclose(fresh.theta, theta, atol=1e-12)
+
+
+def _flight_cuts(learner, rng, n):
+    """n cuts through theta_k with random normals, as a flight's presses give the session."""
+    theta = learner.theta
+    return [_cut(v, float(v @ theta)) for v in rng.normal(size=(n, learner.family.dim))]
+
+
+def _counting_mve(monkeypatch):
+    import companion.learner as learner_module
+
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return mve(*args, **kwargs)
+
+    monkeypatch.setattr(learner_module, "mve", counted)
+    return calls
+
+
+@pytest.mark.parametrize("cost", ["4d", "7d"])
+def test_that_a_flights_cuts_are_one_ellipsoid_solve_and_give_the_ellipsoid_of_one_by_one(cost, monkeypatch):
+    calls = _counting_mve(monkeypatch)
+    rng = np.random.default_rng(5)
+    together, one_by_one = Learner(cost_family(cost)), Learner(cost_family(cost))
+    width = together.family.omega0_hi - together.family.omega0_lo
+    for _ in range(4):
+        cuts = _flight_cuts(together, rng, 3)
+        del calls[:]
+        assert all(o.accepted and o.reason == "applied" for o in together.add_cuts(cuts))
+        assert len(calls) == 1 and len(together.cuts) == len(one_by_one.cuts) + 3
+        assert all(one_by_one.add_cut(c).accepted for c in cuts)
+        # the same polytope, so the same maximum-volume ellipsoid, to the solver's tolerance
+        np.testing.assert_allclose(together.theta, one_by_one.theta, atol=1e-5 * width.max())
+        assert together.ellipsoid.log_volume == pytest.approx(one_by_one.ellipsoid.log_volume, abs=1e-5)
+
+
+def test_that_a_flight_with_a_cut_that_would_empty_omega_rejects_that_cut_and_applies_the_others():
+    learner = Learner(cost_family("4d"))
+    first, contradicting, other = _cut([1, 0, 0, 0], -2.0), _cut([-1, 0, 0, 0], -3.0), _cut([0, 1, 0, 0], 0.0)
+    outcomes = learner.add_cuts([first, contradicting, other])  # theta_1 <= -2, theta_1 >= 3, theta_2 <= 0
+    assert [o.accepted for o in outcomes] == [True, False, True]
+    assert "empty" in outcomes[1].reason
+    assert learner.cuts == [first, other]
+    h, b = learner.polytope()
+    assert np.all(h @ learner.theta < b)
+
+
+def test_that_a_flights_refused_cut_is_reported_and_the_others_are_solved_once(monkeypatch):
+    calls = _counting_mve(monkeypatch)
+    learner = Learner(cost_family("4d"))
+    theta = learner.theta
+    late = _cut([0, 0, 0.1, 1.0], float(np.array([0, 0, 0.1, 1.0]) @ theta))  # bounds only the effort weight
+    cuts = [_cut([1, 0.3, 0, 0], 0.0), late, _cut([0, 1, -0.5, 0], 0.0), Hyperplane(np.ones(3), 0.0)]
+    outcomes = learner.add_cuts(cuts)
+    assert [o.accepted for o in outcomes] == [True, False, True, False]
+    assert "effort" in outcomes[1].reason and "malformed" in outcomes[3].reason
+    assert learner.cuts == [cuts[0], cuts[2]] and len(calls) == 1
+
+
+def test_that_undo_inside_a_flights_cuts_gives_the_ellipsoid_without_the_last_cut():
+    rng = np.random.default_rng(8)
+    learner = Learner(cost_family("4d"))
+    cuts = _flight_cuts(learner, rng, 3)
+    learner.add_cuts(cuts)
+    assert learner.undo() is cuts[2]
+    reference = Learner(cost_family("4d"))
+    reference.add_cut(cuts[0])
+    reference.add_cut(cuts[1])
+    np.testing.assert_allclose(learner.theta, reference.theta, atol=1e-5 * 16)
+    assert learner.volume == pytest.approx(reference.volume, rel=1e-5)
+    learner.undo()
+    learner.undo()
+    np.testing.assert_array_equal(learner.theta, learner.family.omega0_centre)
+
+
+def test_that_restore_by_flight_rebuilds_theta_bit_for_bit():
+    """What a restarted companion does with the journal (cuts and the flight each came from)."""
+    rng = np.random.default_rng(11)
+    live = Learner(cost_family("7d"))
+    cuts, flights = [], []
+    for k in range(1, 6):
+        made = _flight_cuts(live, rng, 1 + k % 3)
+        assert all(o.accepted for o in live.add_cuts(made))
+        cuts += made
+        flights += [k] * len(made)
+    fresh = Learner(cost_family("7d"))
+    assert all(o.accepted for o in fresh.restore(cuts, flights))
+    np.testing.assert_array_equal(fresh.theta, live.theta)
+    np.testing.assert_array_equal(fresh.ellipsoid.shape, live.ellipsoid.shape)
+    with pytest.raises(ValueError, match="flight numbers"):
+        fresh.restore(cuts, flights[:-1])
 
 
 @pytest.mark.parametrize("cost", ["4d", "7d"])

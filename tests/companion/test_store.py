@@ -31,6 +31,7 @@ def test_that_a_decided_flight_rebuilds_the_same_cuts_after_reopening(tmp_path):
     s = Store(tmp_path / "s.db")
     cuts = s.active_cuts()
     assert len(cuts) == 1 and np.allclose(cuts[0].normal, h.normal) and cuts[0].steps == (10,)
+    assert s.active_cuts_with_flights()[1] == [1]
     assert s.flights()[0].decided and s.press(1).verdict == "accepted"
     assert s.undo_cut() and not s.undo_cut() and s.active_cuts() == []
     assert s.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
@@ -90,6 +91,7 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE cuts SET normal = '[0.6, 0.8'", "cut 1"),
     ("UPDATE cuts SET normal = '\"abc\"'", "cut 1"),
     ("UPDATE cuts SET steps = '[\"x\"]'", "cut 1"),
+    ("UPDATE cuts SET flight = 'two'", "cut 1"),  # restore groups a flight's cuts by this number
     ("UPDATE flights SET theta = 'not json'", "flight 1's theta"),
     ("UPDATE flights SET gates_passed = '[tru'", "flight 1's gates_passed"),
     ("UPDATE presses SET key = 99", "press 1"),
