@@ -114,10 +114,14 @@ class _Basis:
         k = xf[self._ad] * xf[self._bc] + xf[self._ac] * xf[self._bd]
         return 2.0 * self.outer_scale * k.reshape(self.p, self.p)
 
-    def grad_norms(self, w: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """[w_i . B_k h_i]_ik for rows w_i = E h_i, h_i; (m, p): |w_i| times d|E h_i| / d vech E."""
-        r, c = self.rows, self.cols
-        return self.scale * (w[:, r] * h[:, c] + w[:, c] * h[:, r])
+    def gather(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s_k h_i[a_k], s_k h_i[b_k]) for k = (a, b): what `grad_norms` needs of H, once per solve."""
+        return self.scale * h[:, self.rows], self.scale * h[:, self.cols]
+
+    def grad_norms(self, w: np.ndarray, h_gathered: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """[w_i . B_k h_i]_ik for rows w_i = E h_i and `gather(H)`; (m, p): |w_i| times d|E h_i| / d vech E."""
+        h_rows, h_cols = h_gathered
+        return w[:, self.rows] * h_cols + w[:, self.cols] * h_rows
 
 
 _BASES: dict[int, _Basis] = {}
@@ -281,11 +285,12 @@ def _path(h, b, basis, d, e, t, t_final, budget) -> tuple[np.ndarray, np.ndarray
     n = len(d)
     emat = basis.mat(e)
     logdet, logs, w, nw, s, chol = _barrier_parts(h, b, d, emat)
+    h_gathered = basis.gather(h)
     steps = 0
     while steps < budget:
         steps += 1
         einv = lapack.dpotrs(chol, basis.eye, lower=1)[0]  # E^-1 from E's Cholesky factor
-        uvec = basis.grad_norms(w, h) / nw[:, None]  # d |E h_i| / d vech E, (m, p)
+        uvec = basis.grad_norms(w, h_gathered) / nw[:, None]  # d |E h_i| / d vech E, (m, p)
         inv_s = 1.0 / s
         jac = np.empty((len(s), n + basis.p))
         jac[:, :n] = h * inv_s[:, None]
@@ -348,7 +353,7 @@ def _barrier_parts(h, b, d, emat):
     """(log det E, sum log s_i, E h_i, |E h_i|, s, the Cholesky factor of E) at (d, E), or None
     outside the domain."""
     chol, info = lapack.dpotrf(emat, lower=1)
-    if info != 0 or not np.all(np.isfinite(chol)):
+    if info != 0:  # not positive definite (a NaN or inf in E shows as a NaN or inf slack below)
         return None
     w = h @ emat
     nw = np.sqrt((w * w).sum(1))
