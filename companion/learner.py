@@ -149,7 +149,8 @@ class Learner:
     def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None) -> list[CutOutcome]:
         """Rebuild Omega_k from a journal of applied cuts (resume after a restart): the cuts of
         one flight (consecutive equal entries of `flights`) together, as `add_cuts` applied them,
-        so theta_k is the one solved before the restart; without `flights`, one by one."""
+        so theta_k is the one solved before the restart, to the bit (unless a flight's cuts had to
+        be applied one by one, where one was rejected); without `flights`, one by one."""
         self.reset()
         if flights is None:
             return [self.add_cut(c) for c in cuts]
