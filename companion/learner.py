@@ -20,6 +20,7 @@ an `undo` needs one.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,9 +158,6 @@ class Learner:
         if len(flights) != len(cuts):
             raise ValueError(f"restore: {len(cuts)} cuts but {len(flights)} flight numbers")
         outcomes: list[CutOutcome] = []
-        start = 0
-        for end in range(1, len(cuts) + 1):
-            if end == len(cuts) or flights[end] != flights[start]:
-                outcomes += self.add_cuts(cuts[start:end])
-                start = end
+        for _, flight_cuts in itertools.groupby(zip(cuts, flights), key=lambda cut_flight: cut_flight[1]):
+            outcomes += self.add_cuts([cut for cut, _ in flight_cuts])
         return outcomes
