@@ -48,7 +48,8 @@ class CostFamily:
         return 0.5 * (self.omega0_lo + self.omega0_hi)
 
     def features(self, r: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """phi(x_t, u_t) of eq. 12 for positions (N, 3) and thrusts (N, 4); (N, r)."""
+        """phi(x_t, u_t) for positions (N, 3) and thrusts (N, 4); (N, r): eq. 12 for the 4-D
+        family, DESIGN.md's 7-D baseline for the other."""
         return (r * r) @ self.quad.T + r @ self.lin.T + np.sum(u * u, axis=-1)[..., None] * self.effort
 
     def features_jac_r(self, r: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ floats, which is several times faster than numpy for 13-vectors.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from operator import mul, sub
 
 import numpy as np

@@ -13,8 +13,9 @@ A correction a at step t asserts <-grad J(u, theta*), a> > 0 (eq. 6), i.e. theta
     {theta : (G_t^T a)^T theta <= -a^T g_t}.
 
 Several corrections of one flight give one cut each (the default), or their sum as one
-cut (`combine`, the reference implementation's choice). By default the cut is placed
-through theta_k (see `correction_cut`).
+cut (`TeachingSession(combine_cuts=True)`, the reference implementation's choice). By default
+the cut is placed through theta_k (see `correction_cut`; DESIGN.md's offset -a^T g_t is
+`through=None`; README.md, "Choices", says why and what each measured).
 """
 from __future__ import annotations
 
@@ -90,9 +91,13 @@ def correction_cut(g_mat: np.ndarray, g_vec: np.ndarray, corrections: list[tuple
     normal = np.zeros(g_mat.shape[2])
     offset = 0.0
     for t, a in corrections:
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
+            raise ValueError(f"a correction's step must be an integer, not {t!r}")
         if not 0 <= t < len(g_mat):
             raise ValueError(f"correction step {t} outside the plan's 0..{len(g_mat) - 1}")
         a = np.asarray(a, dtype=float)
+        if a.shape != (g_mat.shape[1],) or not np.all(np.isfinite(a)):
+            raise ValueError(f"a correction's direction must be {g_mat.shape[1]} finite numbers, not {a.tolist()}")
         normal += g_mat[t].T @ a
         offset -= float(a @ g_vec[t])
     scale = float(np.linalg.norm(normal))

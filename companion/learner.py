@@ -14,13 +14,15 @@ README.md, "Late presses"). `undo` removes the last applied cut; `reset` returns
 A flight's cuts are applied together (`add_cuts`): one ellipsoid solve for Omega_k and all of
 them, not one per cut (a flight's 2-3 cuts cost one solve; measured in README.md). The session's
 cuts pass through theta_k, the centre of the current ellipsoid, so together they leave an interior
-unless two are opposite; only where that solve fails are they applied one by one, which finds the
+unless their normals are positively dependent (0 in their convex hull: two opposite normals, or
+three at 120 degrees); only where that solve fails are they applied one by one, which finds the
 cut that would empty Omega_k. The ellipsoids between a flight's cuts are solved only if
 an `undo` needs one.
 """
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,7 +111,10 @@ class Learner:
         except ValueError as err:  # scipy's LP refuses data it cannot scale (a cut of 1e308 from a damaged journal)
             return CutOutcome(cut, False, f"ellipsoid solver failed: {err}")
         except MVEError as err:
-            _, radius = chebyshev_centre(h, b)
+            try:
+                _, radius = chebyshev_centre(h, b)
+            except MVEError:
+                radius = math.inf  # not known to be empty: report the solver's own failure
             if radius <= MIN_INTERIOR_RADIUS:
                 return CutOutcome(cut, False, "inconsistent with earlier corrections: it would empty the hypothesis set")
             return CutOutcome(cut, False, f"ellipsoid solver failed: {err}")

@@ -50,14 +50,20 @@ class Ellipsoid:
 
 
 def chebyshev_centre(h: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
-    """Centre and radius of the largest ball in {H theta <= b} (an LP; radius <= 0 if empty)."""
+    """Centre and radius of the largest ball in {H theta <= b} (an LP; radius <= 0 if empty, -inf if
+    infeasible). MVEError if the polytope is unbounded or the LP fails for another reason, so that
+    a numerical failure is never reported as an empty polytope."""
     norms = np.linalg.norm(h, axis=1)
     n = h.shape[1]
     res = scipy.optimize.linprog(
         c=np.r_[np.zeros(n), -1.0], A_ub=np.c_[h, norms], b_ub=b,
         bounds=[(None, None)] * n + [(None, None)], method="highs")
-    if res.status != 0:
+    if res.status == 2:  # infeasible: not even a point
         return np.full(n, np.nan), -math.inf
+    if res.status == 3:
+        raise MVEError("the polytope is unbounded (it needs Omega_0's box)")
+    if res.status != 0:
+        raise MVEError(f"the largest-ball LP failed: {res.message}")
     return res.x[:n], float(res.x[n])
 
 

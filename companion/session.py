@@ -4,6 +4,7 @@ over MAVLink, `lfc learn` drives it offline with the simulated operator.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -66,7 +67,11 @@ class TeachingSession:
         return self.scenario.check((plan or self.plan).pos_enu_m)
 
     def step_of(self, t_s: float) -> int:
-        """Plan step at which a press made t_s after the flight started arrived."""
+        """Plan step at which a press made t_s after the flight started arrived (a press before the
+        start or after the end is the first or last step). ValueError for a time that is not finite."""
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise ValueError(f"a press time must be a finite number of seconds, not {t_s}")
         return int(np.clip(round(t_s / self.scenario.dt_s), 0, self.scenario.horizon_steps))
 
     def cuts_for(self, plan: PlanResult, corrections: list[Correction]) -> tuple[list[Hyperplane], list[CutOutcome]]:

@@ -80,6 +80,16 @@ def test_that_bad_corrections_raise():
         correction_cut(np.ones((5, 4, 4)), g_vec, [(5, Key.UP.direction)])
 
 
+@pytest.mark.parametrize("step,direction,words", [
+    (1, [np.nan, 0.0, 0.0, 0.0], "finite"), (1, [1.0, 0.0, 0.0], "4 finite"), (1, [np.inf, 0, 0, 0], "finite"),
+    (2.7, Key.UP.direction, "integer"), (True, Key.UP.direction, "integer")])
+def test_that_a_broken_correction_is_a_value_error_that_says_what_is_wrong(step, direction, words):
+    # not "no information about theta" for a NaN direction, not an IndexError for a fractional step
+    with pytest.raises(ValueError, match=words) as info:
+        correction_cut(np.ones((5, 4, 4)), np.ones((5, 4)), [(step, np.asarray(direction, dtype=float))])
+    assert not isinstance(info.value, UninformativeCorrection)
+
+
 def test_that_hyperplane_contains_and_margin_agree():
     cut = Hyperplane(np.array([1.0, 0, 0, 0]), 0.5)
     assert cut.contains(np.array([0.4, 9, 9, 9])) and not cut.contains(np.array([0.6, 0, 0, 0]))

@@ -312,3 +312,13 @@ def test_that_a_cut_too_large_for_the_ellipsoid_solver_is_rejected_not_raised():
     out = learner.add_cut(Hyperplane(np.array([1e308, 1e308, 0.0, 0.0]), 0.0, (10,)))
     assert not out.accepted and "ellipsoid solver failed" in out.reason
     assert learner.cuts == [] and np.allclose(learner.theta, cost_family("4d").omega0_centre)
+
+
+@pytest.mark.parametrize("t_s", [float("nan"), float("inf"), -float("inf")])
+def test_that_a_press_time_that_is_not_finite_is_a_clear_value_error(t_s):
+    from companion.session import TeachingSession
+
+    session = TeachingSession(load_scenario("paper"), "4d")
+    with pytest.raises(ValueError, match="finite"):
+        session.step_of(t_s)
+    assert session.step_of(-3.0) == 0 and session.step_of(1e9) == session.scenario.horizon_steps

@@ -97,8 +97,17 @@ def test_that_an_empty_polytope_raises_mve_error():
     h = np.vstack([h, [1.0, 0, 0, 0], [-1.0, 0, 0, 0]])
     b = np.append(b, [-1.0, -1.0])  # theta_1 <= -1 and theta_1 >= 1
     assert chebyshev_centre(h, b)[1] <= 0
-    with pytest.raises(MVEError):
+    with pytest.raises(MVEError, match="empty"):
         mve(h, b)
+
+
+def test_that_an_unbounded_polytope_is_not_called_empty():
+    h, b = np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([0.5])  # one half-space, no Omega_0 box
+    with pytest.raises(MVEError, match="unbounded"):
+        chebyshev_centre(h, b)
+    with pytest.raises(MVEError, match="unbounded") as info:
+        mve(h, b)
+    assert "empty" not in str(info.value)
 
 
 def test_that_malformed_input_raises_mve_error():
