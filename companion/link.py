@@ -6,7 +6,12 @@ Connection strings (pymavlink syntax):
   udpout:HOST:PORT  send to HOST:PORT from an ephemeral port and answer whoever sends
                     (the ground-station side: udpout:127.0.0.1:14550, where a GCS listens).
 Each datagram is parsed on its own (`parse_buffer`, robust mode): bad bytes, CRCs,
-signatures, unknown ids and cut frames are counted, never raised. Optional MAVLink 2
+signatures, unknown ids and cut frames are counted, never raised. A MAVLink datagram is whole
+frames, back to back: one where a frame does not start with a start byte (0xFD, 0xFE) where the
+last one's length says it ends is dropped unparsed and counted (`rx_not_mavlink`; `_frames_align`,
+a few byte reads), as robust parsing scans junk for start bytes at about 0.2 ms a
+1500-byte datagram, and a junk flood would otherwise starve the setpoint thread (measured:
+3000 junk datagrams/s on the station port cost the vehicle its offboard stream). Optional MAVLink 2
 signing (`signing_key`): outgoing messages are signed, incoming ones must be signed with
 the same key, except those in `UNSIGNED_OK` (HEARTBEAT, RADIO_STATUS, as ArduPilot allows).
 
@@ -35,7 +40,27 @@ PEER_EVICT_S = 3.0  # a new sender takes a full peer list's slot only from a pee
 MAX_RATE_SOURCES = 16  # senders with their own rate limit
 MAX_DATAGRAM = 65535
 UNSIGNED_OK = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+_START_BYTES = frozenset({mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1})
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us ticks since 2015-01-01
+
+
+def _frames_align(data: bytes) -> bool:
+    """True if data is MAVLink frames back to back (a cut last frame included: the parser counts
+    it as truncated): each starts with a start byte where the one before ends by its length byte."""
+    pos, n = 0, len(data)
+    if n == 0:
+        return False
+    while pos < n:
+        marker = data[pos]
+        if pos + 3 > n:
+            return marker in _START_BYTES
+        if marker == mavlink.PROTOCOL_MARKER_V2:  # 10 header + payload + 2 CRC (+ 13 signature)
+            pos += 12 + data[pos + 1] + (13 if data[pos + 2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        elif marker == mavlink.PROTOCOL_MARKER_V1:  # 6 header + payload + 2 CRC
+            pos += 8 + data[pos + 1]
+        else:
+            return False
+    return True
 
 
 class LinkError(ValueError):
@@ -287,6 +312,9 @@ class Endpoint:
         """Good messages of one datagram; everything else counted by reason."""
         mav, c = self._rx, self.counters
         c["rx_datagrams"] += 1
+        if not _frames_align(data):
+            c["rx_not_mavlink"] += 1
+            return []
         mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
         try:
             msgs = mav.parse_buffer(data) or []

@@ -146,6 +146,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file not found: {path}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: not valid TOML ({err})") from None
+    except RecursionError:  # arrays or tables nested a thousand deep: tomllib recurses per level
+        raise ScenarioError(f"{path}: not valid TOML for a scenario (nested too deep)") from None
     except (OSError, ValueError) as err:  # a directory, no permission, a NUL in the name
         raise ScenarioError(f"scenario file {path} cannot be read ({err})") from None
     return parse_scenario(data, source=str(path))

@@ -62,11 +62,22 @@ class SessionTask:
     keep_plans: bool = False
 
 
+MAX_WORKERS = 64  # each worker is a process with numpy, OSQP and a planner: more only thrash the machine
+
+
+def _workers(text: str) -> int:
+    n = _positive_int(text)
+    if n > MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_WORKERS} worker processes, not {n} "
+                                         f"(this machine has {os.cpu_count()} CPUs)")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line of `lfc eval`."""
     p = argparse.ArgumentParser(prog="lfc eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=_positive_int, default=20, help="seeds 0..N-1 per grid cell (default 20)")
-    p.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=_workers, default=2, help=f"worker processes (default 2, at most {MAX_WORKERS})")
     p.add_argument("--out", type=Path, default=Path("out") / "eval", help="report folder (default out/eval)")
     p.add_argument("--max-flights-4d", type=_positive_int, default=None,
                    help=f"flights per 4-D session (default {MAX_FLIGHTS['4d']}, --quick {QUICK_MAX_FLIGHTS})")

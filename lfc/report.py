@@ -41,9 +41,10 @@ def _check_flights(flights, state_db) -> None:
             theta = np.empty((0, 0))
         if theta.ndim != 1 or not len(theta) or not np.all(np.isfinite(theta)):
             raise StoreError(f"{state_db}: flight {f.k}: theta is not a list of finite numbers ({f.theta!r})"[:200])
+        if dims and len(theta) not in dims:
+            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, earlier flights "
+                             f"{next(iter(dims))}")
         dims.add(len(theta))
-        if len(dims) > 1:
-            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, other flights {min(dims)}")
 
 
 def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None = None) -> list[Path]:

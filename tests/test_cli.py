@@ -156,7 +156,7 @@ def test_that_report_with_an_unknown_scenario_exits_2_naming_it(tmp_path):
 
 
 @pytest.mark.parametrize("column, value, says", [("plan_x", "[1, 2, 3]", "plan_x"), ("flown", "[[1, 2]]", "flown"),
-                                                ("theta", "[1, 2]", "theta has 2"), ("theta", '"x"', "theta is not")])
+                                                ("theta", "[1, 2]", "theta has 2 weights, earlier flights 4"), ("theta", '"x"', "theta is not")])
 def test_that_report_on_a_damaged_flight_row_exits_2_naming_the_flight(tmp_path, column, value, says):
     # a 1-D plan or flown track, or thetas of different lengths, ended lfc report in a traceback (exit 1)
     import sqlite3
@@ -278,3 +278,30 @@ def test_that_lfc_train_refuses_an_out_name_too_long_before_any_work(tmp_path, l
         assert sorted(p.name for p in tmp_path.iterdir()) == []
     else:
         assert res.returncode == 0 and out.is_file(), res.stderr
+
+
+@pytest.mark.parametrize("nested", ["foo = " + "[" * 1500 + "]" * 1500, "foo = " + "{a = " * 1500 + "1" + "}" * 1500])
+def test_that_a_scenario_nested_too_deep_exits_2_not_a_recursion_traceback(tmp_path, nested):
+    deep = tmp_path / "deep.toml"
+    deep.write_text((ROOT / "scenarios" / "paper.toml").read_text() + "\n" + nested + "\n")
+    res = _lfc("learn", "--scenario", str(deep), "--filter", "off", "--max-flights", "1")
+    assert res.returncode == 2 and "nested too deep" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_that_train_refuses_an_out_that_is_a_fifo_or_a_link_and_leaves_it(tmp_path):
+    fifo, target = tmp_path / "pipe.onnx", tmp_path / "target.onnx"
+    os.mkfifo(fifo)
+    target.write_bytes(b"keep")
+    link = tmp_path / "link.onnx"
+    link.symlink_to(target)
+    for out in (fifo, link):
+        res = _lfc("train", "--out", str(out), "--n", "20", "--fresh", "1")
+        if "'train' extra" in res.stderr:
+            pytest.skip("the train extra is not installed")
+        assert res.returncode == 2 and "not a regular file" in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert fifo.is_fifo() and link.is_symlink() and target.read_bytes() == b"keep"
+
+
+def test_that_eval_refuses_more_workers_than_it_allows():
+    res = _lfc("eval", "--workers", "1000", "--quick")
+    assert res.returncode == 2 and "at most 64 worker" in res.stderr and "Traceback" not in res.stderr, res.stderr

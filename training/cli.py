@@ -99,6 +99,10 @@ def _unwritable(path: Path, made: list[Path]) -> str | None:
     try:
         if path.is_dir():
             return "it is a folder"
+        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
+            # the model is written to a temporary file and renamed over the name: that would replace
+            # a device (/dev/full), a FIFO or a link, not write into it
+            return "it exists and is not a regular file (a device, a FIFO or a symbolic link)"
         for folder in (path.parent, *path.parent.parents):
             if os.path.lexists(folder):
                 break

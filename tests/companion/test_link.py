@@ -30,6 +30,26 @@ def test_that_random_bytes_are_counted_never_raised():
     ep.close()
 
 
+def test_that_a_datagram_that_does_not_start_a_frame_is_dropped_unparsed_and_counted():
+    ep = Endpoint("udpin:127.0.0.1:0", 1, 191)
+    frame = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mavlink.MAVLink(None, 255, 190))
+    assert ep.parse(b"\x00" + frame) == [] and ep.parse(b"") == []  # junk first: not parsed for the frame in it
+    assert ep.counters["rx_not_mavlink"] == 2
+    assert len(ep.parse(frame)) == 1 and len(ep.parse(frame + frame)) == 2
+    assert len(ep.parse(frame + frame[:7])) == 1 and ep.counters["rx_truncated"] == 1  # a cut last frame: parsed
+    assert ep.parse(frame + b"\x00" + frame) == [] and ep.counters["rx_not_mavlink"] == 3  # junk between frames
+    signer = mavlink.MAVLink(None, 255, 190)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = KEY, True, _now_stamp()
+    signed = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(signer)
+    assert len(ep.parse(signed + frame)) == 2  # a signed frame's 13 bytes of signature are part of it
+    # junk that starts with a start byte: its next "frame" starts where the length says, with a random byte
+    not_mavlink = ep.counters["rx_not_mavlink"]
+    for _ in range(200):
+        ep.parse(bytes([0xFD, 40, 0]) + bytes(49) + bytes([0x55]) + os.urandom(1447))
+    assert ep.counters["rx_not_mavlink"] == not_mavlink + 200
+    ep.close()
+
+
 def test_that_with_signing_unsigned_commands_are_dropped_and_signed_ones_taken():
     ep = Endpoint("udpin:127.0.0.1:0", 1, 191, signing_key=KEY)
     unsigned = mavlink.MAVLink(None, 255, 190)
