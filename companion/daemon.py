@@ -29,6 +29,7 @@ import argparse
 import collections
 import logging
 import math
+import os
 import queue
 import signal
 import sys
@@ -253,10 +254,18 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(s, _on_signal)
     log.info("lfc companion: vehicle %s, station %s, state %s, filter %s", args.vehicle, args.gcs, args.state,
              args.filter)
+    rc = 1
     try:
-        return daemon.run()
+        rc = daemon.run()
+        return rc
     finally:
         daemon.close()
+        if store.abandoned:  # the journal's shared memory went unwritable: closing it would be a SIGBUS
+            log.error("the journal %s could not be closed (its -shm is not writable): exiting without it", args.state)
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc if rc else 2)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ columns) is refused before anything is written to it, and left as it was.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import threading
 import time
@@ -123,6 +124,9 @@ class FlightRow:
     decided: bool = False  # its presses have verdicts and its cuts are made
 
 
+_ABANDONED: list[sqlite3.Connection] = []  # connections that must not be closed (Store.close)
+
+
 def _arr(text):
     """A journaled array, or None where there is none or it is not a rectangular array of numbers."""
     if text is None:
@@ -139,6 +143,8 @@ class Store:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self._shm_path = Path(str(self.path) + "-shm")
+        self.abandoned = False  # see close()
         self.lock = threading.RLock()  # the daemon's main and ground-station threads both write
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -218,6 +224,7 @@ class Store:
 
     def _write(self, sql: str, args=()) -> sqlite3.Cursor:
         try:
+            self._check_shm()
             with self.lock, self.db:  # one transaction, committed (fsync: synchronous=FULL) on exit
                 return self.db.execute(sql, args)
         except sqlite3.Error as err:
@@ -226,12 +233,34 @@ class Store:
     def _read(self, sql: str, args=()) -> list[tuple]:
         """The rows of a query; StoreError naming the file where SQLite cannot read them."""
         try:
+            self._check_shm()
             with self.lock:
                 return self.db.execute(sql, args).fetchall()
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
 
+    def _shm_writable(self) -> bool:
+        return os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
+
+    def _check_shm(self) -> None:
+        """StoreError if the WAL's shared-memory file (PATH-shm) exists and can no longer be written
+        (a file system gone read-only, an immutable file). SQLite maps that file into memory, and
+        reads and writes both touch it: a write to the mapping then is a SIGBUS that kills the
+        process (measured: exit 135, no error), where this check (one access() call) lets the
+        caller land the vehicle as after any failed journal write."""
+        if not self._shm_writable():
+            raise sqlite3.OperationalError(f"{self._shm_path.name} (the journal's shared memory) is not writable: "
+                                           "the file system may have gone read-only")
+
     def close(self) -> None:
+        """Close the journal. If its shared-memory file can no longer be written, the connection is
+        left open instead (`abandoned`): closing checkpoints through that mapping, a SIGBUS; a
+        process that holds an abandoned store ends with os._exit (the companion's main does), as
+        the interpreter's own exit would close it. What was committed is in the WAL either way."""
+        if not self._shm_writable():
+            self.abandoned = True
+            _ABANDONED.append(self.db)  # never deallocated (that would close it) before os._exit
+            return
         self.db.close()
 
     # --- meta -------------------------------------------------------------------------
@@ -309,6 +338,7 @@ class Store:
                   src_system: int, src_component: int) -> bool:
         """Journal a press; False if this sequence number is already journaled (a resend)."""
         try:
+            self._check_shm()
             with self.lock, self.db:
                 self.db.execute("INSERT INTO presses(seq, flight, key, t_s, step, rx_wall, rx_boot_ms, src_system, "
                                 "src_component) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -353,6 +383,7 @@ class Store:
         rows = [(k, json.dumps(h.normal.tolist()), float(h.offset), json.dumps(list(map(int, h.steps))),
                  json.dumps([float(v) for v in theta_at]), int(ok), reason, now) for h, ok, reason in cuts]
         try:
+            self._check_shm()
             with self.lock, self.db:
                 self.db.executemany("UPDATE presses SET verdict = ?, probability = ?, next_key = ?, interval_s = ?, "
                                     "decided_wall = ? WHERE seq = ?",

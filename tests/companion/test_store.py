@@ -196,3 +196,39 @@ def test_that_a_read_sqlite_cannot_answer_is_a_store_error(tmp_path):
         with pytest.raises(StoreError, match=f"state file {path}: no such column"):
             read()
     s.close()
+
+
+def test_that_a_journal_whose_shared_memory_goes_unwritable_is_a_store_error_not_a_sigbus(tmp_path):
+    # SQLite maps PATH-db-shm: once it cannot be written (a file system gone read-only; here chattr +i),
+    # a read or write through the mapping killed the companion with SIGBUS (exit 135, no error, no landing)
+    import subprocess
+    import sys
+
+    db = tmp_path / "s.db"
+    script = f"""
+import os, subprocess, sys
+from companion.store import Store, StoreError
+s = Store({str(db)!r})
+s.event("x", "before")
+if subprocess.run(["chattr", "+i", {str(db) + "-shm"!r}], capture_output=True).returncode != 0:
+    s.close()
+    os._exit(77)
+errors = []
+for call in (lambda: s.event("x", "after"), s.events, lambda: s.add_press(1, 1, 1, 0.5, 5, None, 255, 190)):
+    try:
+        call()
+    except StoreError as err:
+        errors.append(str(err))
+s.close()
+print(len(errors), s.abandoned, errors[0] if errors else "", flush=True)
+os._exit(0 if s.abandoned else 3)
+"""
+    try:
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    finally:
+        subprocess.run(["chattr", "-i", str(db) + "-shm"], capture_output=True)
+    if res.returncode == 77:
+        pytest.skip("chattr +i is not available here (needs root and a file system that has it)")
+    assert res.returncode == 0, (res.returncode, res.stdout, res.stderr)
+    n_errors, abandoned, message = res.stdout.split(" ", 2)
+    assert n_errors == "3" and abandoned == "True" and "not writable" in message, res.stdout
