@@ -36,6 +36,7 @@ import numpy as np
 
 from companion.hyperplane import Hyperplane
 from companion.keys import Key
+from companion.protocol import MAX_FLIGHTS
 
 VALID_KEYS = frozenset(int(k) for k in Key)
 SQLITE_HEADER = b"SQLite format 3\x00"
@@ -206,13 +207,20 @@ class Store:
             raise StoreError(f"state file {self.path}: schema version {version!r}, this companion "
                              f"reads version {SCHEMA_VERSION}")
         expected = _COLUMNS[SCHEMA_VERSION if version is None else version]
-        for table in sorted(tables.keys() & expected.keys()):  # a table not there yet is created
+        for table in sorted(tables.keys() & expected.keys()):  # a table not there yet (events, meta) is created
             have = tables[table]
             if have != expected[table]:
                 missing, extra = sorted(expected[table] - have), sorted(have - expected[table])
                 why = "; ".join(([f"no column {', '.join(missing)}"] if missing else [])
                                 + ([f"unknown column {', '.join(extra)}"] if extra else []))
                 raise StoreError(f"state file {self.path} is not an lfc journal (table {table}: {why})")
+        taught = [t for t in ("flights", "presses", "cuts") if t not in tables]
+        if version == SCHEMA_VERSION and taught:  # made empty again, the session would resume as if untaught
+            raise StoreError(f"state file {self.path}: a journal of version {version} without its table "
+                             f"{', '.join(taught)} (what was taught would be lost); it is left as it is")
+        if version is None and "flights" in tables and self.db.execute("SELECT 1 FROM flights LIMIT 1").fetchone():
+            raise StoreError(f"state file {self.path}: a journal with flights but no schema version row; "
+                             "it is left as it is")
         return version
 
     def _migrate_from_1(self) -> None:
@@ -318,9 +326,10 @@ class Store:
     def check_readable(self) -> None:
         """Read every row resume reads; StoreError naming the first corrupt one (checked before
         the daemon starts, so that a damaged journal is refused, and kept as it is)."""
-        bad = [f.k for f in self.flights() if f.k < 1]
-        if bad:  # flights are numbered from 1: a resume would fly flight k + 1 = 0, -4, ...
-            raise StoreError(f"state file {self.path}: flight number {bad[0]} is corrupt (flights count from 1)")
+        bad = [f.k for f in self.flights() if not 1 <= f.k <= MAX_FLIGHTS]
+        if bad:  # flights are numbered from 1: a resume would fly flight k + 1 = 0, -4, ..., 10^15 + 1
+            raise StoreError(f"state file {self.path}: flight number {bad[0]} is corrupt (flights count from 1 "
+                             f"to at most {MAX_FLIGHTS})")
         self.meta()
         self.presses()
         self.active_cuts()

@@ -49,6 +49,25 @@ def test_that_another_schema_version_is_refused(tmp_path):
         Store(path)
 
 
+@pytest.mark.parametrize("damage, says", [("DROP TABLE cuts", "without its table cuts"),
+                                           ("DELETE FROM schema_version", "no schema version row")])
+def test_that_a_journal_missing_what_was_taught_is_refused_not_resumed_as_untaught(tmp_path, damage, says):
+    # a dropped cuts table was created again, empty, and the session resumed with 0 cuts
+    path = tmp_path / "s.db"
+    s = Store(path)
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.decide_flight(1, [], [(Hyperplane(np.array([0.6, 0.8, 0.0, 0.0]), 0.5, (10,)), True, "applied")], [0, 0, 0, 0.25])
+    s.close()
+    db = sqlite3.connect(str(path))
+    db.execute(damage)
+    db.commit()
+    db.close()
+    before = path.read_bytes()
+    with pytest.raises(StoreError, match=says):
+        Store(path)
+    assert path.read_bytes() == before  # left as it is
+
+
 def test_that_deciding_a_flight_keeps_how_it_ended(tmp_path):
     s = Store(tmp_path / "s.db")
     for k, outcome in ((1, "flown"), (2, "interrupted")):
@@ -97,6 +116,7 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE presses SET key = 99", "press 1"),
     ("UPDATE presses SET t_s = 'soon'", "press 1"),
     ("UPDATE flights SET k = -5", "flight number -5"),  # resumed as flight -4
+    ("UPDATE flights SET k = 1000000000000000", "flight number 1000000000000000"),  # beyond MAX_FLIGHTS
     # found in a second review: each of these ended resume (or lfc report) in a traceback
     ("UPDATE cuts SET steps = '[1e999]'", "cut 1"),  # int(inf): OverflowError
     ("UPDATE presses SET seq = 'abc'", "press 'abc'"),
