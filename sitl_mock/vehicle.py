@@ -79,6 +79,8 @@ class VehicleConfig:
             raise ValueError(f"speed must be > 0 (math.inf: as fast as possible), got {self.speed!r}")
         if len(self.home_enu_m) != 3 or not all(math.isfinite(v) and abs(v) <= POS_LIMIT_M for v in self.home_enu_m):
             raise ValueError(f"home_enu_m must be 3 finite values within {POS_LIMIT_M} m")
+        if self.home_enu_m[2] < self.plant.ground_z_m:  # it was lifted onto the ground without a word
+            raise ValueError(f"home_enu_m z {self.home_enu_m[2]:g} m is below the ground ({self.plant.ground_z_m:g} m)")
         if not math.isfinite(self.yaw_enu_rad):
             raise ValueError("yaw_enu_rad must be finite")
         if self.signing_key is not None and len(self.signing_key) != 32:

@@ -81,7 +81,8 @@ def test_that_sigterm_and_sigint_exit_cleanly():
 @pytest.mark.parametrize("args", [["--speed", "0"], ["--speed", "nan"], ["--mavlink", "tcp:1.2.3.4:5"],
                                   ["--wind", "-1"], ["--param", "COM_OF_LOSS_T=-5"], ["--bogus"],
                                   ["--home-enu", "1", "2"], ["--mavlink", "udpout:127.0.0.1:0"],
-                                  ["--seed", "-1"], ["--seed", "1.5"]])
+                                  ["--seed", "-1"], ["--seed", "1.5"], ["--home-enu", "0", "0", "-5"],
+                                  ["--home-enu", "0", "nan", "0"]])
 def test_that_bad_arguments_exit_2_with_a_message(args):
     proc = subprocess.run([sys.executable, "-m", "sitl_mock", *args], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
