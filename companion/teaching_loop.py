@@ -230,8 +230,11 @@ class TeachingLoop:
 
     def on_vehicle_lost(self, err: VehicleLost, k: int) -> int:
         """Vehicle link lost: stop streaming; a flight cut short is ended "interrupted" and its
-        presses decided (as on a resume); wait for telemetry, then the caller re-handshakes.
-        Returns the next flight."""
+        presses decided (as on a resume); wait for telemetry. The stream stopped with the link, so
+        PX4's offboard-loss failsafe holds or lands the vehicle (a rebooted autopilot is disarmed):
+        as after a pilot override, the autopilot has it, and nothing is switched or armed until the
+        operator's start, then the handshake (before 2026-12-19 the companion handshook at once,
+        and re-armed and flew a vehicle its failsafe had landed). Returns the next flight."""
         self.announcer.say(SEV_WARNING, f"vehicle lost: {err}"[:50])
         self.store.event("vehicle_lost", str(err))
         self.guard_since = None
@@ -243,9 +246,14 @@ class TeachingLoop:
             self._poll_controls()
         self.vehicle.flown.clear()
         self.vehicle.rebooted = False
-        then = "re-handshake" if self.station.started else "waiting for start (pilot override)"
+        if self.station.started:  # the stream stopped with the link: PX4's failsafe has the vehicle now
+            self.station.started = False
+            self.announcer.set_state(pr.State.OVERRIDDEN)
+            then = "start resumes"
+        else:
+            then = "waiting for start (pilot override)"
         self.store.event("vehicle_back", f"telemetry again: {then}")
-        self.announcer.say(SEV_NOTICE, f"vehicle back: {then}"[:50])
+        self.announcer.say(SEV_WARNING, f"vehicle back: {then}"[:50])
         return k
 
     def _end_cut_short(self, k: int) -> int:

@@ -94,7 +94,7 @@ def test_that_a_lost_station_lets_the_flight_finish_then_holds_at_the_start_unti
     assert any("station lost" in t for t in st.texts) and any("station back" in t for t in st.texts)
 
 
-def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is_back(system):
+def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_after_the_operators_start(system):
     sitl = system.sitl()
     comp = system.companion("--max-flights", "2")
     st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=400)
@@ -117,7 +117,13 @@ def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is
             assert late == [], f"{len(late)} setpoints while the vehicle was silent"
         finally:
             os.kill(sitl.pid, signal.SIGCONT)
+        # back: PX4's offboard-loss failsafe has the vehicle; nothing is switched or armed before the start
+        assert _until(st, lambda: any(t.startswith("vehicle back: start resumes") for t in st.texts), 20), \
+            log_tail(comp)
+        _until(st, lambda: False, 1.5)
+        assert st.view.state == pr.State.OVERRIDDEN and len(_events(db, "handshake")) == 1, log_tail(comp)
         states.clear()
+        st.control(pr.Action.START)
         assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 2, 40, record_state), \
             log_tail(comp)
         assert pr.State.STARTING in states, states  # the handshake again
@@ -137,7 +143,7 @@ def test_that_a_lost_vehicle_stops_the_stream_and_is_handshaken_again_when_it_is
     assert len(_events(db, "done")) == 1
 
 
-def test_that_a_rebooted_vehicle_is_armed_and_flown_again(system):
+def test_that_a_rebooted_vehicle_is_armed_and_flown_again_after_the_operators_start(system):
     sitl = system.sitl()
     comp = system.companion("--max-flights", "2")
     st = Station(f"udpin:127.0.0.1:{system.gport}", seq_base=500)
@@ -147,6 +153,10 @@ def test_that_a_rebooted_vehicle_is_armed_and_flown_again(system):
         sitl.kill()  # the vehicle reboots: a new process on the same port, on the ground, disarmed, clock at 0
         sitl.wait(5)
         system.sitl()
+        assert _until(st, lambda: any(t.startswith("vehicle back: start resumes") for t in st.texts), 30), \
+            log_tail(comp)
+        assert st.view.state == pr.State.OVERRIDDEN and len(_events(db, "handshake")) == 1
+        st.control(pr.Action.START)  # the operator's start: the rebooted vehicle is armed and flown again
         assert _until(st, lambda: st.view.state == pr.State.FLYING and st.view.flight == 2, 60), log_tail(comp)
         assert _until(st, lambda: comp.poll() is not None, 90), log_tail(comp)
     finally:
