@@ -402,8 +402,10 @@ class TeachingLoop:
         vs = self.vehicle.status
         if vs is None or vs.custom_mode != OFFBOARD_CUSTOM_MODE:
             self._handshake_command("OFFBOARD", mavlink.MAV_CMD_DO_SET_MODE, 1 | (128 if vs and vs.armed else 0), 6, 0)
-        if not (self.vehicle.status and self.vehicle.status.armed):
-            self._handshake_command("arming", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        # always: the last heartbeat may predate a disarm (a failsafe landing auto-disarms; a vehicle
+        # back from a loss was seen armed in LAND, OFFBOARD set, no arm sent, then "disarmed"), and
+        # PX4 answers ACCEPTED to arming an armed vehicle
+        self._handshake_command("arming", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.guard_since = time.monotonic()  # heartbeats from now on show what its answers did
         start = self.scenario.start_pos_enu_m
         waypoints, speed = self._to_start(self.vehicle.snapshot.pos_enu_m)
