@@ -24,6 +24,7 @@ columns) is refused before anything is written to it, and left as it was.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sqlite3
@@ -225,15 +226,14 @@ class Store:
 
     def _migrate_from_1(self) -> None:
         """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight."""
-        with self.lock, self.db:
+        with self._transaction():
             self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
             self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
             self.db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
 
     def _write(self, sql: str, args=()) -> sqlite3.Cursor:
         try:
-            self._check_shm()
-            with self.lock, self.db:  # one transaction, committed (fsync: synchronous=FULL) on exit
+            with self._transaction():
                 return self.db.execute(sql, args)
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
@@ -246,6 +246,14 @@ class Store:
                 return self.db.execute(sql, args).fetchall()
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
+
+    @contextlib.contextmanager
+    def _transaction(self):
+        """One write transaction under the lock, committed (fsync: synchronous=FULL) on exit, after
+        the shared-memory check (`_check_shm`): every write goes through here."""
+        self._check_shm()
+        with self.lock, self.db:
+            yield
 
     def _shm_writable(self) -> bool:
         return os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
@@ -347,8 +355,7 @@ class Store:
                   src_system: int, src_component: int) -> bool:
         """Journal a press; False if this sequence number is already journaled (a resend)."""
         try:
-            self._check_shm()
-            with self.lock, self.db:
+            with self._transaction():
                 self.db.execute("INSERT INTO presses(seq, flight, key, t_s, step, rx_wall, rx_boot_ms, src_system, "
                                 "src_component) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                                 (seq, flight, key, float(t_s), step, time.time(), rx_boot_ms, src_system,
@@ -392,8 +399,7 @@ class Store:
         rows = [(k, json.dumps(h.normal.tolist()), float(h.offset), json.dumps(list(map(int, h.steps))),
                  json.dumps([float(v) for v in theta_at]), int(ok), reason, now) for h, ok, reason in cuts]
         try:
-            self._check_shm()
-            with self.lock, self.db:
+            with self._transaction():
                 self.db.executemany("UPDATE presses SET verdict = ?, probability = ?, next_key = ?, interval_s = ?, "
                                     "decided_wall = ? WHERE seq = ?",
                                     [(v, p, nk, iv, now, s) for s, v, p, nk, iv in verdicts])

@@ -29,7 +29,7 @@ def _check_flights(flights, state_db) -> None:
     as many finite numbers as the others' (a damaged journal: refused, not drawn half-way)."""
     from companion.store import StoreError
 
-    dims = set()
+    n_weights = None  # the first flight's theta length: every flight's must match it
     for f in flights:
         for name in ("plan_x", "flown"):
             a = getattr(f, name)
@@ -41,10 +41,9 @@ def _check_flights(flights, state_db) -> None:
             theta = np.empty((0, 0))
         if theta.ndim != 1 or not len(theta) or not np.all(np.isfinite(theta)):
             raise StoreError(f"{state_db}: flight {f.k}: theta is not a list of finite numbers ({f.theta!r})"[:200])
-        if dims and len(theta) not in dims:
-            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, earlier flights "
-                             f"{next(iter(dims))}")
-        dims.add(len(theta))
+        if n_weights is not None and len(theta) != n_weights:
+            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, earlier flights {n_weights}")
+        n_weights = len(theta)
 
 
 def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None = None) -> list[Path]:
