@@ -22,7 +22,10 @@ P = w sum_t (|distance outside the region|^2 + |excess speed|^2) (theta-independ
 their multipliers would be missing from the hyperplane's gradient (the cut of eq. 6 then
 no longer passes through theta_k when the plan touches the region, e.g. hovering at the
 start, which lies on the region's face); with the penalty, `hyperplane` differentiates
-exactly the objective planned for. Plans stay within a few mm of the region.
+exactly the objective planned for (with the weight the plan was solved at). Plans of the learning
+loop stay within 1 cm of the region; one that ends more than 5 cm outside (theta at Omega_0's
+faces pressing into a wall) is solved on with w raised from 1e4 to 1e8 (penalty continuation,
+`PlannerSettings.region_tol_m`), which brings it within 1 cm.
 P is the exact Hessian of the cost (J is quadratic in x and u);
 negative curvature from theta_i < 0 (a concave stage cost) is replaced by its absolute
 value (a convex model of a non-convex problem, kept sound by the line search and the
@@ -83,6 +86,19 @@ class PlannerSettings:
     armijo: float = 1e-4
     max_backtracks: int = 10
     region_weight: float = 1e4  # exterior penalty w * (distance outside the region)^2 per sample
+    # penalty continuation: a plan that ends further than region_tol_m outside the region (theta near
+    # Omega_0's faces pushing into a wall, where 2 w e balances the cost's pull: up to 19 cm out at
+    # w = 1e4, 48 cm from a far warm start) is solved on from where it stands with w times
+    # region_weight_growth, up to region_weight_max, the QP's model then also curved on samples within
+    # region_tol_m inside a wall. Measured (2026-12-19) on 50 random theta on Omega_0's faces: one pass
+    # to 1e8 leaves every plan within 9 mm (10 or 100 times per pass left some 1-5 cm out, their line
+    # searches failing on the stiffer penalty). A tolerance of 1-3 cm instead of 5 would keep more plans
+    # within 1 cm, but the bench's sequence has re-plans 1.3-3 cm out (concave theta_1 at the start,
+    # which lies on the region's face): 230 -> 348-559 QPs and a 2-3x slower iteration. The setpoint
+    # fence (companion.daemon) clips what is flown to the region in any case.
+    region_tol_m: float = 0.05
+    region_weight_growth: float = 1e4
+    region_weight_max: float = 1e8
     region_hard_slack_m: float = 1.0  # hard QP bounds this far outside the region (a safety net)
     osqp_eps_abs: float = 1e-3  # each QP only gives a step direction; the line search judges it
     osqp_eps_rel: float = 1e-3
@@ -110,6 +126,7 @@ class PlanResult:
     osqp_status: str
     kkt_residual: float
     solve_ms: float
+    region_weight: float = 1e4  # the region penalty's w the plan is stationary for (penalty continuation)
 
     @property
     def pos_enu_m(self) -> np.ndarray:
@@ -222,6 +239,7 @@ class Planner:
         self.vel_lo_m_s = np.array([-s.vel_xy_max_m_s, -s.vel_xy_max_m_s, -s.vel_down_max_m_s])
         self.vel_hi_m_s = np.array([s.vel_xy_max_m_s, s.vel_xy_max_m_s, s.vel_up_max_m_s])
         self._penalty_w = np.repeat([s.region_weight, s.velocity_weight], 3)  # per column of region_excess
+        self._region_band_m = 0.0
         self._pos_lo = np.tile(self.region_lo_m - s.region_hard_slack_m, n_t)
         self._pos_hi = np.tile(self.region_hi_m + s.region_hard_slack_m, n_t)
         self._zero = np.zeros(self.n_var)
@@ -260,7 +278,13 @@ class Planner:
         """P's diagonal at states x: the base plus the region penalty's curvature 2 w where
         x_1..x_{T+1} lie outside the region or the velocity limits; (n_var,)."""
         d = base.ravel().copy()
-        d[self._rv_idx] += 2.0 * (self._penalty_w * (self.region_excess(x[1:]) != 0)).ravel()
+        active = self.region_excess(x[1:]) != 0
+        band = self._region_band_m
+        if band > 0:  # the continuation's passes: also samples within `band` inside a wall (else the
+            # stiff model pushes samples just inside out, where it has no curvature, and the search fails)
+            r = x[1:, IDX_R]
+            active[:, :3] |= (r > self.region_hi_m - band) | (r < self.region_lo_m + band)
+        d[self._rv_idx] += 2.0 * (self._penalty_w * active).ravel()
         return d
 
     def _p_times(self, d: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -296,10 +320,19 @@ class Planner:
         return np.concatenate([np.maximum(r - self.region_hi_m, 0) - np.maximum(self.region_lo_m - r, 0),
                                np.maximum(v - self.vel_hi_m_s, 0) - np.maximum(self.vel_lo_m_s - v, 0)], axis=1)
 
-    def region_penalty_grad(self, x: np.ndarray) -> np.ndarray:
-        """d P / d x of the region and velocity penalty for states (N, 13) (zero outside the r, v rows)."""
+    def _set_region_weight(self, region_weight: float) -> None:
+        """The region penalty's w for the merit, its gradient and P (velocity weight unchanged)."""
+        self._penalty_w[:3] = region_weight
+        self._region_band_m = 0.0 if region_weight <= self.settings.region_weight else 0.01
+
+    def region_penalty_grad(self, x: np.ndarray, region_weight: float | None = None) -> np.ndarray:
+        """d P / d x of the region and velocity penalty for states (N, 13) (zero outside the r, v rows),
+        with the region's w = `region_weight` (default: the weight now planned with)."""
         g = np.zeros_like(x)
-        excess = 2.0 * self._penalty_w * self.region_excess(x)
+        w = self._penalty_w
+        if region_weight is not None:
+            w = np.concatenate([np.full(3, region_weight), w[3:]])
+        excess = 2.0 * w * self.region_excess(x)
         g[:, IDX_R], g[:, IDX_V] = excess[:, :3], excess[:, 3:]
         return g
 
@@ -307,7 +340,7 @@ class Planner:
         """(G_t, g_t) with grad_{u_t} = G_t theta + g_t of the objective planned for (J and the
         region and velocity penalty) along `plan`: what a correction's cut is made of (eq. 6)."""
         return control_gradient_affine(plan.x, plan.u, self.family, self.terminal, self.vehicle,
-                                       self.region_penalty_grad(plan.x))
+                                       self.region_penalty_grad(plan.x, plan.region_weight))
 
     def _merit(self, theta, x, u) -> float:
         """The planner's objective: J (eq. 8) plus the region penalty P on x_1..x_{T+1}."""
@@ -357,7 +390,8 @@ class Planner:
         if not np.all(np.isfinite(x)):
             raise PlannerError("the journaled controls roll out to a non-finite trajectory")
         self.last = PlanResult(theta=theta, x=x, u=u.copy(), cost=self.cost(theta, x, u), ok=True, status="journaled",
-                               sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0)
+                               sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0,
+                               region_weight=self.settings.region_weight)
         return self.last
 
     def solve(self, theta, u_init: np.ndarray | None = None) -> PlanResult:
@@ -406,10 +440,28 @@ class Planner:
             if u.shape != (self.horizon + 1, NU) or not np.all(np.isfinite(u)):
                 u = self.initial_guess()
             x = rollout(self.x0, u, vp)
-        merit = self._merit(theta, x, u)
         base = self._base_diag(theta)
+        weight, iterations = s.region_weight, 0
+        while True:  # penalty continuation (settings.region_tol_m); one pass for nearly every theta
+            self._set_region_weight(weight)
+            x, u, status, osqp_status, kkt, n = self._iterate(theta, x, u, base)
+            iterations += n
+            out_m = float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0))
+            if (weight >= s.region_weight_max or out_m <= s.region_tol_m or status.startswith("qp_failed")
+                    or not np.all(np.isfinite(x))):
+                break
+            weight = min(weight * s.region_weight_growth, s.region_weight_max)
+        self._set_region_weight(s.region_weight)
+        return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=status == "converged",
+                          status=status, sqp_iterations=iterations, osqp_status=osqp_status,
+                          kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start), region_weight=weight)
+
+    def _iterate(self, theta, x, u, base):
+        """SQP iterations from the model trajectory (x, u) with the region weight set now:
+        (x, u, status, osqp_status, kkt_residual, iterations)."""
+        s = self.settings
+        merit = self._merit(theta, x, u)
         status, osqp_status, kkt = "max_iterations", "not_run", math.inf
-        converged = False
         y_prev = self._zero_y  # every SQP starts from zero multipliers and OSQP's initial rho:
         if self._solver is not None:  # a plan is a function of (theta, first guess), not of past solves
             self._solver.update_settings(rho=s.osqp_rho)
@@ -417,7 +469,7 @@ class Planner:
         iterations = 0
         for iterations in range(1, s.max_sqp_iterations + 1):
             fresh_gains = False  # gains, if any, are of an earlier iterate
-            a_mats, b_mats = jacobians(x[:-1], u, vp, out=self._jac)
+            a_mats, b_mats = jacobians(x[:-1], u, self.vehicle, out=self._jac)
             self._write_a(a_mats, b_mats)
             d = self._p_diag(base, x)
             self._px[self._px_diag_pos] = d
@@ -439,7 +491,6 @@ class Planner:
             du, dx = dzs[:, :NU], dzs[:, NU:]
             predicted = float(grad @ dz + 0.5 * dz @ self._p_times(d, dz))
             if np.max(np.abs(du)) < s.step_tol_n or -predicted < s.cost_rtol * (1 + abs(merit)):
-                converged = True
                 status = "converged"
                 break
             step = self._line_search(theta, x, u, dx, du, merit, predicted, None)
@@ -461,12 +512,9 @@ class Planner:
             step_size = float(np.max(np.abs(u_try - u)))
             u, x, merit = u_try, x_try, m_try
             if step_size < s.step_tol_n:
-                converged = True
                 status = "converged"
                 break
-        return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=converged,
-                          status=status, sqp_iterations=iterations, osqp_status=osqp_status,
-                          kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start))
+        return x, u, status, osqp_status, kkt, iterations
 
     def _line_search(self, theta, x, u, dx, du, merit, predicted, gains):
         """Backtracking on the true merit along the QP step; each trial is a rollout of the

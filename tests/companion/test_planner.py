@@ -6,8 +6,8 @@ import itertools
 import numpy as np
 import pytest
 
-from companion.dynamics import VehicleParams
-from companion.planner import Planner
+from companion.dynamics import VehicleParams, rollout
+from companion.planner import Planner, PlannerSettings
 from companion.scenario import load_scenario
 
 ca = pytest.importorskip("casadi")
@@ -98,9 +98,10 @@ CORNERS_4D = [np.where(bits, [8, 8, 8, 0.5], [-8, -8, -8, 0.0]) for bits in iter
 
 
 @pytest.mark.xfail(reason="planner.py: the region is an exterior penalty (w = 1e4), whose optimum lies where "
-                          "its pull 2 w e balances the cost's: 3-9 cm outside a wall at several Omega_0 corners "
-                          "(w = 1e5 keeps them within 6 mm but makes the 4-D iteration 3x slower and the median "
-                          "8.5 flights); the setpoint fence clips the rest, see the 15 cm test below", strict=False)
+                          "its pull 2 w e balances the cost's: 3-5 cm outside a wall at several Omega_0 corners; "
+                          "the penalty continuation only starts beyond settings.region_tol_m = 5 cm (tighter "
+                          "makes the bench's 4-D iteration 2-3x slower); the setpoint fence clips the rest",
+                   strict=False)
 @pytest.mark.parametrize("theta", CORNERS_4D, ids=[str(t.tolist()) for t in CORNERS_4D])
 def test_that_plans_at_the_corners_of_omega0_stay_in_the_region_and_bounds(theta):
     planner = Planner(SCENARIO, "4d")
@@ -108,17 +109,63 @@ def test_that_plans_at_the_corners_of_omega0_stay_in_the_region_and_bounds(theta
 
 
 @pytest.mark.parametrize("theta", CORNERS_4D, ids=[str(t.tolist()) for t in CORNERS_4D])
-def test_that_plans_at_the_corners_of_omega0_stay_within_15_cm_of_the_region(theta):
-    """What the exterior penalty does guarantee at the corners (measured: at most 9.3 cm out)."""
+def test_that_plans_at_the_corners_of_omega0_stay_within_the_planners_tolerance_of_the_region(theta):
+    """What the penalty and its continuation guarantee (measured at w = 1e4 alone: up to 9.3 cm out)."""
     planner = Planner(SCENARIO, "4d")
-    _assert_sound(planner.solve(theta), planner, region_tol_m=0.15)
+    _assert_sound(planner.solve(theta), planner, region_tol_m=planner.settings.region_tol_m)
+
+
+def test_that_plans_warm_started_from_corner_to_corner_stay_within_the_tolerance():
+    """One planner solving the corners in turn, each warm-started from the last plan (before the
+    continuation, the plan for (8, 8, -8, 0) after (8, 8, -8, ...) left the region by 48 cm)."""
+    planner = Planner(SCENARIO, "4d")
+    for theta in CORNERS_4D:
+        _assert_sound(planner.solve(theta), planner, region_tol_m=planner.settings.region_tol_m)
+
+
+def test_that_the_penalty_continuation_brings_corner_plans_back_into_the_region():
+    """At w = 1e4 alone the plan for this corner ends 9 cm outside (the penalty's pull 2 w e balances
+    the concave cost's); the continuation raises w and brings it within 1 cm."""
+    theta = np.array([-8.0, -8.0, 8.0, 0.0])
+    single = Planner(SCENARIO, "4d", settings=PlannerSettings(region_weight_max=1e4)).solve(theta)
+    r = single.pos_enu_m
+    assert max(np.max(SCENARIO.region_lo_m - r), np.max(r - SCENARIO.region_hi_m)) > 0.05
+    assert single.region_weight == 1e4
+    planner = Planner(SCENARIO, "4d")
+    plan = planner.solve(theta)
+    assert plan.region_weight == planner.settings.region_weight_max
+    _assert_sound(plan, planner)
+
+
+def test_that_a_continued_plans_control_gradient_is_that_of_the_objective_at_its_weight():
+    """The cut of a plan solved at a raised w differentiates J + w |e|^2 at that w (finite differences
+    through the nonlinear rollout), not the first weight's objective."""
+    theta = np.array([-8.0, -8.0, 8.0, 0.0])
+    planner = Planner(SCENARIO, "4d")
+    plan = planner.solve(theta)
+    assert plan.region_weight > planner.settings.region_weight
+    w_v = planner.settings.velocity_weight
+
+    def objective(u):
+        x = rollout(planner.x0, u, planner.vehicle)
+        e = planner.region_excess(x[1:])
+        return planner.cost(theta, x, u) + plan.region_weight * np.sum(e[:, :3] ** 2) + w_v * np.sum(e[:, 3:] ** 2)
+
+    g_mat, g_vec = planner.control_gradient(plan)
+    eps = 1e-6
+    for t in (10, 30, 45):
+        units = np.zeros((4,) + plan.u.shape)
+        units[np.arange(4), t, np.arange(4)] = eps
+        fd = np.array([objective(plan.u + e) - objective(plan.u - e) for e in units]) / (2 * eps)
+        np.testing.assert_allclose(g_mat[t] @ theta + g_vec[t], fd, rtol=1e-3, atol=1e-3 * (1 + np.abs(fd).max()))
 
 
 CORNERS_7D = [np.array(c, dtype=float) for c in (
     [0, -8, 0, -8, 0, -8, 0], [1, 8, 1, 8, 1, 8, 0.5], [1, -8, 0, 8, 1, -8, 0.5], [0, 8, 1, -8, 0, 8, 0])]
 
 
-@pytest.mark.xfail(reason="planner.py: region violations at extreme theta, see the 4-D corner test", strict=False)
+@pytest.mark.xfail(reason="planner.py: region violations under 5 cm at extreme theta, see the 4-D corner test",
+                   strict=False)
 @pytest.mark.parametrize("theta", CORNERS_7D, ids=[str(t.tolist()) for t in CORNERS_7D])
 def test_that_7d_corner_plans_stay_in_the_region_and_bounds(theta):
     planner = Planner(SCENARIO, "7d")
