@@ -193,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(message)s")
+    from companion.cost import cost_family
     from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, FilterError, PassThroughFilter
     from companion.planner import PlannerError
     from companion.scenario import ScenarioError, load_scenario
@@ -224,13 +225,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"lfc companion: error: state file {args.state} is a session of {name} {meta[name]!r}, "
                       f"not {value!r}", file=sys.stderr)
                 return 2
-            store.set_meta(name, value)
         # the same name is not the same task: a journal from before the fingerprint takes this one
         if meta.get("scenario_sha256", scenario.fingerprint) != scenario.fingerprint:
             print(f"lfc companion: error: state file {args.state} is a session of another scenario "
                   f"{scenario.name!r} (its numbers have changed since: region, start, target, gates or "
                   f"weights); use a new --state file", file=sys.stderr)
             return 2
+        family = cost_family(args.cost)
+        store.check_weights(family.omega0_lo, family.omega0_hi)  # before anything is written to it
+        for name, value in want.items():
+            store.set_meta(name, value)
         store.set_meta("scenario_sha256", scenario.fingerprint)
         store.set_meta("filter", args.filter)
     except StoreError as err:  # e.g. a journal we may read but not write

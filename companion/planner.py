@@ -372,12 +372,14 @@ class Planner:
         """Hover thrust on every rotor: the model stays at the start (a trajectory, not NaN)."""
         return np.full((self.horizon + 1, NU), self.vehicle.hover_thrust_n)
 
-    def journaled_plan(self, theta, u: np.ndarray) -> PlanResult:
+    def journaled_plan(self, theta, u: np.ndarray, region_weight: float | None = None) -> PlanResult:
         """The plan a journal recorded as its controls u (T+1, 4): the model's trajectory of u
         (bit for bit the plan that was solved, as every plan is a rollout of its u), made the
         last plan, so that the next `solve` warm-starts from it as it would have without a
         restart. PlannerError if u is not finite controls of shape (T+1, 4) within the thrust
-        bounds (or its trajectory is not finite); ValueError for a broken theta."""
+        bounds (or its trajectory is not finite); ValueError for a broken theta. `region_weight`: the
+        region penalty's w it was solved at (the journal's; None: settings.region_weight), which its
+        cuts differentiate."""
         theta = self.family.check_theta(theta)
         u = np.asarray(u, dtype=float)
         vp = self.vehicle
@@ -386,12 +388,15 @@ class Planner:
                                f"not {u.shape}")
         if np.any(u < vp.thrust_min_n - 1e-9) or np.any(u > vp.thrust_max_n + 1e-9):
             raise PlannerError(f"journaled thrusts outside [{vp.thrust_min_n}, {vp.thrust_max_n}] N")
+        if region_weight is not None and not (isinstance(region_weight, (int, float)) and 0 < region_weight < math.inf):
+            raise PlannerError(f"a journaled region weight must be a positive number, not {region_weight!r}")
         x = rollout(self.x0, u, vp)
         if not np.all(np.isfinite(x)):
             raise PlannerError("the journaled controls roll out to a non-finite trajectory")
         self.last = PlanResult(theta=theta, x=x, u=u.copy(), cost=self.cost(theta, x, u), ok=True, status="journaled",
                                sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0,
-                               region_weight=self.settings.region_weight)
+                               region_weight=self.settings.region_weight if region_weight is None
+                               else float(region_weight))
         return self.last
 
     def solve(self, theta, u_init: np.ndarray | None = None) -> PlanResult:

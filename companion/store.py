@@ -8,7 +8,7 @@ Persistence). Tables:
   meta(key, value)                                 scenario, cost, filter, created
   flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, t0_boot_ms,
           started_wall, ended_wall, outcome, flown, gates_passed, landing_error_m, success,
-          decided_wall)
+          decided_wall, plan_region_weight)
   presses(id, seq, flight, key, t_s, step, rx_wall, rx_boot_ms, src_system, src_component,
           verdict, probability, next_key, interval_s, decided_wall)
   cuts(id, flight, normal, offset, steps, theta_at, active, reason, made_wall)
@@ -19,6 +19,8 @@ rebuild Omega_k; the last flight row not decided (decided_wall NULL) is decided 
 one without an outcome is the interrupted flight. A flight's outcome says how it ended ("flown"
 or "interrupted") and stays so once its presses are decided (version 1 overwrote it with
 "decided"; opening a version-1 file migrates it, keeping "decided" where the end is unknown).
+Version 3 adds the region penalty weight a plan was solved at (planner's penalty continuation;
+NULL in older journals, whose plans were all solved at the planner's first weight).
 A file that has tables but is not a journal (another program's SQLite file, a table with other
 columns) is refused before anything is written to it, and left as it was.
 """
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import sqlite3
 import threading
@@ -43,7 +46,7 @@ VALID_KEYS = frozenset(int(k) for k in Key)
 SQLITE_HEADER = b"SQLite format 3\x00"
 MAX_PRESS_T_S = 1e6  # far beyond any flight; the live path journals presses within the flight (+ 2 s)
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS schema_version(version INTEGER NOT NULL);
@@ -52,7 +55,7 @@ CREATE TABLE IF NOT EXISTS flights(
     k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
     plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER,
     started_wall REAL, ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT,
-    landing_error_m REAL, success INTEGER, decided_wall REAL);
+    landing_error_m REAL, success INTEGER, decided_wall REAL, plan_region_weight REAL);
 CREATE TABLE IF NOT EXISTS presses(
     id INTEGER PRIMARY KEY AUTOINCREMENT, seq INTEGER NOT NULL UNIQUE, flight INTEGER NOT NULL,
     key INTEGER NOT NULL, t_s REAL NOT NULL, step INTEGER NOT NULL, rx_wall REAL NOT NULL,
@@ -88,9 +91,11 @@ def _schema_columns() -> dict[str, set[str]]:
         db.close()
 
 
-# the columns of our tables in a journal of each version read (1: flights without decided_wall)
+# the columns of our tables in a journal of each version read (2: flights without plan_region_weight,
+# 1: nor decided_wall)
 _COLUMNS = {SCHEMA_VERSION: _schema_columns()}
-_COLUMNS[1] = {**_COLUMNS[SCHEMA_VERSION], "flights": _COLUMNS[SCHEMA_VERSION]["flights"] - {"decided_wall"}}
+_COLUMNS[2] = {**_COLUMNS[SCHEMA_VERSION], "flights": _COLUMNS[SCHEMA_VERSION]["flights"] - {"plan_region_weight"}}
+_COLUMNS[1] = {**_COLUMNS[2], "flights": _COLUMNS[2]["flights"] - {"decided_wall"}}
 
 
 @dataclass(frozen=True)
@@ -124,9 +129,24 @@ class FlightRow:
     landing_error_m: float | None
     success: bool | None
     decided: bool = False  # its presses have verdicts and its cuts are made
+    plan_region_weight: float | None = None  # the planner's region weight for its plan (None: the first)
 
 
 _ABANDONED: list[sqlite3.Connection] = []  # connections that must not be closed (Store.close)
+
+
+_OUTCOMES = (None, "flown", "interrupted", "decided")  # "decided": version 1's outcome of a decided flight
+_FLIGHT_COL = {name: i for i, name in enumerate(("k", "theta", "volume", "cuts", "plan_status", "plan_x", "plan_u",
+                                                 "t0_boot_ms", "outcome", "flown", "gates_passed", "landing_error_m",
+                                                 "success", "decided_wall", "plan_region_weight"))}
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _arr(text):
@@ -166,8 +186,8 @@ class Store:
             self.db.executescript(_SCHEMA)
             if version is None:
                 self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
-            elif version == 1:
-                self._migrate_from_1()
+            elif version < SCHEMA_VERSION:
+                self._migrate(version)
         except sqlite3.Error as err:
             self.db.close()
             raise StoreError(f"state file {self.path}: {err}") from None
@@ -224,11 +244,14 @@ class Store:
                              "it is left as it is")
         return version
 
-    def _migrate_from_1(self) -> None:
-        """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight."""
+    def _migrate(self, version: int) -> None:
+        """To SCHEMA_VERSION in one transaction. Version 1 had no flights.decided_wall and set
+        outcome = 'decided' when it decided a flight; version 2 had no flights.plan_region_weight."""
         with self._transaction():
-            self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
-            self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
+            if version == 1:
+                self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
+                self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
+            self.db.execute("ALTER TABLE flights ADD COLUMN plan_region_weight REAL")
             self.db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
 
     def _write(self, sql: str, args=()) -> sqlite3.Cursor:
@@ -300,13 +323,13 @@ class Store:
 
     # --- flights ----------------------------------------------------------------------
     def begin_flight(self, k: int, theta, volume: float, cuts: int, plan_status: str, plan_ok: bool,
-                     plan_x: np.ndarray, plan_u: np.ndarray) -> None:
+                     plan_x: np.ndarray, plan_u: np.ndarray, plan_region_weight: float | None = None) -> None:
         """Journal theta_k and its plan before flying it (a re-flown k replaces its row)."""
         self._write("INSERT OR REPLACE INTO flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, "
-                    "started_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "started_wall, plan_region_weight) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (k, json.dumps([float(v) for v in theta]), float(volume), int(cuts), plan_status, int(plan_ok),
                      json.dumps(np.round(plan_x, 6).tolist()), json.dumps(np.asarray(plan_u, dtype=float).tolist()),
-                     time.time()))
+                     time.time(), None if plan_region_weight is None else float(plan_region_weight)))
 
     def set_flight_start(self, k: int, t0_boot_ms: int) -> None:
         self._write("UPDATE flights SET t0_boot_ms = ? WHERE k = ?", (int(t0_boot_ms), k))
@@ -322,14 +345,34 @@ class Store:
 
     def flights(self) -> list[FlightRow]:
         rows = self._read("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
-                          "flown, gates_passed, landing_error_m, success, decided_wall FROM flights ORDER BY k")
-        for r in rows:
-            if not (r[2] is None or (isinstance(r[2], (int, float)) and r[2] >= 0)):
-                raise StoreError(f"state file {self.path}: flight {r[0]}'s volume is corrupt ({r[2]!r})")
-        return [FlightRow(r[0], self._parse(f"flight {r[0]}'s theta", json.loads, r[1]), r[2], r[3], r[4], _arr(r[5]),
-                          _arr(r[6]), r[7], r[8], _arr(r[9]),
-                          None if r[10] is None else self._parse(f"flight {r[0]}'s gates_passed", json.loads, r[10]),
-                          r[11], None if r[12] is None else bool(r[12]), r[13] is not None) for r in rows]
+                          "flown, gates_passed, landing_error_m, success, decided_wall, plan_region_weight "
+                          "FROM flights ORDER BY k")
+        return [self._flight_row(r) for r in rows]
+
+    def _flight_row(self, r) -> FlightRow:
+        """A flight row checked as the live path writes it: a value damaged by hand (a success of
+        'yes', a landing error of -3, an outcome no companion writes) is refused naming the field,
+        never taken (a resume would take the task as learnt, or report what was never flown)."""
+        k = r[0]
+
+        def check(field, ok):
+            if not ok:
+                raise StoreError(f"state file {self.path}: flight {k}'s {field} is corrupt ({r[_FLIGHT_COL[field]]!r})")
+
+        check("volume", r[2] is None or (_number(r[2]) and r[2] >= 0))
+        check("cuts", _integer(r[3]) and r[3] >= 0)
+        check("plan_status", r[4] is None or isinstance(r[4], str))
+        check("t0_boot_ms", r[7] is None or (_integer(r[7]) and r[7] >= 0))
+        check("outcome", r[8] in _OUTCOMES)
+        check("landing_error_m", r[11] is None or (_number(r[11]) and 0 <= r[11] < math.inf))
+        check("success", r[12] in (None, 0, 1) and not isinstance(r[12], float))
+        check("plan_region_weight", r[14] is None or (_number(r[14]) and 0 < r[14] < math.inf))
+        theta = self._parse(f"flight {k}'s theta", json.loads, r[1])
+        check("theta", isinstance(theta, list) and len(theta) > 0 and all(_number(v) and math.isfinite(v) for v in theta))
+        gates = None if r[10] is None else self._parse(f"flight {k}'s gates_passed", json.loads, r[10])
+        check("gates_passed", gates is None or (isinstance(gates, list) and all(isinstance(g, bool) for g in gates)))
+        return FlightRow(k, theta, r[2], r[3], r[4], _arr(r[5]), _arr(r[6]), r[7], r[8], _arr(r[9]), gates,
+                         r[11], None if r[12] is None else bool(r[12]), r[13] is not None, r[14])
 
     def check_readable(self) -> None:
         """Read every row resume reads; StoreError naming the first corrupt one (checked before
@@ -341,6 +384,23 @@ class Store:
         self.meta()
         self.presses()
         self.active_cuts()
+
+    def check_weights(self, omega0_lo, omega0_hi) -> None:
+        """StoreError unless every journaled theta lies in the cost family's box Omega_0 (where
+        every theta_k of the learner lies) and every cut has its dimension: a theta of 1e308 or of
+        another length was damaged by hand (a journal of the other cost is refused before this,
+        by its meta)."""
+        lo, hi = np.asarray(omega0_lo, dtype=float), np.asarray(omega0_hi, dtype=float)
+        tol = 1e-9 * (hi - lo)
+        for f in self.flights():
+            theta = np.asarray(f.theta, dtype=float)
+            if theta.shape != lo.shape or np.any(theta < lo - tol) or np.any(theta > hi + tol):
+                raise StoreError(f"state file {self.path}: flight {f.k}'s theta is corrupt ({f.theta!r} is not in "
+                                 f"the cost's box Omega_0 [{lo.tolist()}, {hi.tolist()}])")
+        for i, cut in enumerate(self.active_cuts(), 1):
+            if cut.normal.shape != lo.shape:
+                raise StoreError(f"state file {self.path}: active cut {i} is corrupt (a normal of "
+                                 f"{cut.normal.size} entries, the cost has {lo.size})")
 
     def _parse(self, what: str, parse, text):
         """parse(text), or StoreError naming the row: a journal edited or damaged by hand is
@@ -380,14 +440,15 @@ class Store:
     def _press_row(self, r) -> PressRow:
         """A press row checked as the live path would have written it (numbers, a known key, a time
         within MAX_PRESS_T_S): a row damaged by hand is refused, never a traceback on resume."""
-        def integer(v):
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        seq, flight, key, t_s, step = r[:5]
-        if not (integer(seq) and integer(flight) and integer(step) and key in VALID_KEYS
+        seq, flight, key, t_s, step, verdict, probability = r
+        if not (_integer(seq) and _integer(flight) and _integer(step) and key in VALID_KEYS
                 and isinstance(t_s, (int, float)) and 0.0 <= t_s <= MAX_PRESS_T_S):
             raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (flight {flight!r}, key {key!r}, "
                              f"t_s {t_s!r}, step {step!r})")
+        if verdict not in (None, "accepted", "rejected") or not (
+                probability is None or (_number(probability) and 0.0 <= probability <= 1.0)):
+            raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (verdict {verdict!r}, "
+                             f"probability {probability!r})")
         return PressRow(*r)
 
     def decide_flight(self, k: int, verdicts: list[tuple[int, str, float, int | None, float | None]],
@@ -420,9 +481,14 @@ class Store:
 
         def cut(row):
             _, n, o, s, flight = row
-            if not isinstance(flight, int) or isinstance(flight, bool):
+            if not _integer(flight):
                 raise ValueError(f"flight {flight!r} is not a flight number")
-            return Hyperplane(np.array(json.loads(n), dtype=float), float(o), tuple(map(int, json.loads(s)))), flight
+            normal, steps = np.array(json.loads(n), dtype=float), json.loads(s)
+            if normal.ndim != 1 or not np.all(np.isfinite(normal)) or not _number(o) or not math.isfinite(o):
+                raise ValueError(f"normal {n!r} and offset {o!r} are not a finite hyperplane")
+            if not isinstance(steps, list) or not steps or not all(_integer(t) and t >= 0 for t in steps):
+                raise ValueError(f"steps {s!r} are not sample numbers")
+            return Hyperplane(normal, float(o), tuple(steps)), flight
 
         parsed = [self._parse(f"cut {r[0]}", cut, r) for r in rows]
         return [c for c, _ in parsed], [k for _, k in parsed]

@@ -156,7 +156,7 @@ def test_that_report_with_an_unknown_scenario_exits_2_naming_it(tmp_path):
 
 
 @pytest.mark.parametrize("column, value, says", [("plan_x", "[1, 2, 3]", "plan_x"), ("flown", "[[1, 2]]", "flown"),
-                                                ("theta", "[1, 2]", "theta has 2 weights, earlier flights 4"), ("theta", '"x"', "theta is not")])
+                                                ("theta", "[1, 2]", "theta has 2 weights, earlier flights 4"), ("theta", '"x"', "theta is corrupt")])
 def test_that_report_on_a_damaged_flight_row_exits_2_naming_the_flight(tmp_path, column, value, says):
     # a 1-D plan or flown track, or thetas of different lengths, ended lfc report in a traceback (exit 1)
     import sqlite3
@@ -182,6 +182,35 @@ def test_that_a_demo_timeout_that_is_not_a_positive_number_of_seconds_exits_2(tm
     res = _lfc("demo", "--timeout", timeout, "--out", str(tmp_path / "demo"))
     assert res.returncode == 2 and "--timeout" in res.stderr, res.stderr
     assert not (tmp_path / "demo").exists()
+
+
+@pytest.mark.parametrize("sql, says", [
+    ("UPDATE flights SET theta = '[1e308, 0, 0, 0.25]'", "flight 1's theta is corrupt"),  # a numpy overflow warning
+    ("UPDATE flights SET theta = '[0, 0, 0.25]'", "flight 1's theta is corrupt"),
+    ("UPDATE flights SET success = 'yes'", "flight 1's success is corrupt"),  # resumed as learnt
+])
+def test_that_the_companion_refuses_a_journal_with_a_damaged_flight_and_leaves_it_as_it_is(tmp_path, sql, says):
+    import sqlite3
+
+    from companion.scenario import load_scenario
+    from companion.store import Store
+
+    db = tmp_path / "s.db"
+    store = Store(db)
+    for key, value in (("scenario", "paper"), ("cost", "4d"),
+                       ("scenario_sha256", load_scenario("paper").fingerprint)):
+        store.set_meta(key, value)
+    store.begin_flight(1, [0, 0, 0.03, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    store.close()
+    con = sqlite3.connect(db)
+    con.execute(sql)
+    con.commit()
+    con.close()
+    before = db.read_bytes()
+    res = _lfc("companion", "--filter", "off", "--state", str(db))
+    assert res.returncode == 2 and says in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and "RuntimeWarning" not in res.stderr
+    assert db.read_bytes() == before
 
 
 def test_that_a_journal_of_a_scenario_whose_numbers_changed_is_refused(tmp_path):

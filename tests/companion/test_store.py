@@ -92,9 +92,42 @@ def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
     db.close()
     s = Store(path)
     assert [(f.k, f.outcome, f.decided) for f in s.flights()] == [(1, "decided", True), (2, None, False)]
-    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 3
     s.close()
     assert [f.decided for f in Store(path).flights()] == [True, False]  # reopening does not migrate again
+
+
+def test_that_a_version_2_journal_is_migrated_keeping_its_flights(tmp_path):
+    path = tmp_path / "v2.db"
+    s = Store(path)
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.close()
+    db = sqlite3.connect(str(path))  # what a version-2 companion wrote: no plan_region_weight
+    db.executescript("ALTER TABLE flights DROP COLUMN plan_region_weight; UPDATE schema_version SET version = 2;")
+    db.close()
+    s = Store(path)
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == 3
+    assert [(f.k, f.plan_region_weight) for f in s.flights()] == [(1, None)]
+    s.close()
+
+
+def test_that_a_plans_region_weight_is_journaled_and_restored(tmp_path):
+    from companion.planner import Planner
+    from companion.scenario import load_scenario
+
+    planner = Planner(load_scenario("paper"), "4d")
+    plan = planner.solve(np.array([-8.0, -8.0, 8.0, 0.0]))  # a plan of the penalty continuation
+    assert plan.region_weight > planner.settings.region_weight
+    s = Store(tmp_path / "s.db")
+    s.begin_flight(1, plan.theta, 1.0, 0, plan.status, plan.ok, plan.x, plan.u, plan.region_weight)
+    row = s.flights()[0]
+    s.close()
+    assert row.plan_region_weight == plan.region_weight
+    restarted = Planner(load_scenario("paper"), "4d")  # the companion after a restart
+    again = restarted.journaled_plan(row.theta, row.plan_u, row.plan_region_weight)
+    assert again.region_weight == plan.region_weight
+    for before, after in zip(planner.control_gradient(plan), restarted.control_gradient(again)):
+        np.testing.assert_allclose(after, before, rtol=1e-9, atol=1e-9)  # the same cuts as without the restart
 
 
 def _journal_with_one_decided_flight(path):
@@ -124,6 +157,27 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE presses SET t_s = -1.0", "press 1"),
     ("UPDATE flights SET volume = 'big'", "flight 1's volume"),
     ("INSERT INTO meta(key, value) VALUES ('scenario', x'00ff')", "meta 'scenario'"),
+    # a third review: these were taken as they were (a success of 'yes' resumed a session as learnt)
+    ("UPDATE flights SET success = 'yes'", "flight 1's success"),
+    ("UPDATE flights SET success = 7", "flight 1's success"),
+    ("UPDATE flights SET landing_error_m = -3.0", "flight 1's landing_error_m"),
+    ("UPDATE flights SET landing_error_m = 'far'", "flight 1's landing_error_m"),
+    ("UPDATE flights SET outcome = 'landed?'", "flight 1's outcome"),
+    ("UPDATE flights SET cuts = -1", "flight 1's cuts"),
+    ("UPDATE flights SET cuts = 2.5", "flight 1's cuts"),
+    ("UPDATE flights SET t0_boot_ms = 'then'", "flight 1's t0_boot_ms"),
+    ("UPDATE flights SET theta = '[0, \"a\", 0, 0.25]'", "flight 1's theta"),
+    ("UPDATE flights SET theta = '{\"a\": 1}'", "flight 1's theta"),
+    ("UPDATE flights SET gates_passed = '[1, 0]'", "flight 1's gates_passed"),
+    ("UPDATE presses SET verdict = 'maybe'", "press 1"),
+    ("UPDATE presses SET probability = 1.5", "press 1"),
+    ("UPDATE presses SET probability = 'high'", "press 1"),
+    ("UPDATE cuts SET steps = '[2.7]'", "cut 1"),  # was truncated to sample 2
+    ("UPDATE cuts SET steps = '[-3]'", "cut 1"),
+    ("UPDATE cuts SET normal = '[NaN, 0.8, 0, 0]'", "cut 1"),
+    ("UPDATE cuts SET offset = 'x'", "cut 1"),
+    ("UPDATE flights SET plan_region_weight = -1.0", "flight 1's plan_region_weight"),
+    ("UPDATE flights SET plan_region_weight = 'stiff'", "flight 1's plan_region_weight"),
 ])
 def test_that_a_damaged_journal_is_refused_naming_the_row_and_kept(tmp_path, sql, what):
     # each of these ended resume in a traceback (a fuzzing review edited the journal by hand)
