@@ -372,14 +372,15 @@ class Planner:
         """Hover thrust on every rotor: the model stays at the start (a trajectory, not NaN)."""
         return np.full((self.horizon + 1, NU), self.vehicle.hover_thrust_n)
 
-    def journaled_plan(self, theta, u: np.ndarray, region_weight: float | None = None) -> PlanResult:
+    def journaled_plan(self, theta, u: np.ndarray) -> PlanResult:
         """The plan a journal recorded as its controls u (T+1, 4): the model's trajectory of u
         (bit for bit the plan that was solved, as every plan is a rollout of its u), made the
         last plan, so that the next `solve` warm-starts from it as it would have without a
         restart. PlannerError if u is not finite controls of shape (T+1, 4) within the thrust
-        bounds (or its trajectory is not finite); ValueError for a broken theta. `region_weight`: the
-        region penalty's w it was solved at (the journal's; None: settings.region_weight), which its
-        cuts differentiate."""
+        bounds (or its trajectory is not finite); ValueError for a broken theta. Its region weight is
+        the first (settings.region_weight): the journal does not keep a continued plan's, which the
+        cut through theta_k (the session's default) does not depend on: the weight enters g_t only,
+        and the cut's offset is set by theta_k."""
         theta = self.family.check_theta(theta)
         u = np.asarray(u, dtype=float)
         vp = self.vehicle
@@ -388,15 +389,12 @@ class Planner:
                                f"not {u.shape}")
         if np.any(u < vp.thrust_min_n - 1e-9) or np.any(u > vp.thrust_max_n + 1e-9):
             raise PlannerError(f"journaled thrusts outside [{vp.thrust_min_n}, {vp.thrust_max_n}] N")
-        if region_weight is not None and not (isinstance(region_weight, (int, float)) and 0 < region_weight < math.inf):
-            raise PlannerError(f"a journaled region weight must be a positive number, not {region_weight!r}")
         x = rollout(self.x0, u, vp)
         if not np.all(np.isfinite(x)):
             raise PlannerError("the journaled controls roll out to a non-finite trajectory")
         self.last = PlanResult(theta=theta, x=x, u=u.copy(), cost=self.cost(theta, x, u), ok=True, status="journaled",
                                sqp_iterations=0, osqp_status="", kkt_residual=math.nan, solve_ms=0.0,
-                               region_weight=self.settings.region_weight if region_weight is None
-                               else float(region_weight))
+                               region_weight=self.settings.region_weight)
         return self.last
 
     def solve(self, theta, u_init: np.ndarray | None = None) -> PlanResult:
@@ -446,17 +444,24 @@ class Planner:
                 u = self.initial_guess()
             x = rollout(self.x0, u, vp)
         base = self._base_diag(theta)
-        weight, iterations = s.region_weight, 0
-        while True:  # penalty continuation (settings.region_tol_m); one pass for nearly every theta
-            self._set_region_weight(weight)
-            x, u, status, osqp_status, kkt, n = self._iterate(theta, x, u, base)
-            iterations += n
-            out_m = float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0))
-            if (weight >= s.region_weight_max or out_m <= s.region_tol_m or status.startswith("qp_failed")
-                    or not np.all(np.isfinite(x))):
-                break
-            weight = min(weight * s.region_weight_growth, s.region_weight_max)
-        self._set_region_weight(s.region_weight)
+        weight, iterations, earlier = s.region_weight, 0, None
+        try:
+            while True:  # penalty continuation (settings.region_tol_m); one pass for nearly every theta
+                self._set_region_weight(weight)
+                x, u, status, osqp_status, kkt, n = self._iterate(theta, x, u, base)
+                iterations += n
+                if earlier is not None and status.startswith("qp_failed"):
+                    # a stiffer pass that could not even start keeps the earlier pass's plan and weight
+                    x, u, status, osqp_status, kkt, weight = earlier
+                    break
+                out_m = float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0))
+                if (weight >= s.region_weight_max or out_m <= s.region_tol_m or status.startswith("qp_failed")
+                        or not np.all(np.isfinite(x))):
+                    break
+                earlier = x, u, status, osqp_status, kkt, weight
+                weight = min(weight * s.region_weight_growth, s.region_weight_max)
+        finally:
+            self._set_region_weight(s.region_weight)
         return PlanResult(theta=theta.copy(), x=x, u=u, cost=self.cost(theta, x, u), ok=status == "converged",
                           status=status, sqp_iterations=iterations, osqp_status=osqp_status,
                           kkt_residual=kkt, solve_ms=1e3 * (time.perf_counter() - t_start), region_weight=weight)

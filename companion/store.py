@@ -8,7 +8,7 @@ Persistence). Tables:
   meta(key, value)                                 scenario, cost, filter, created
   flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, t0_boot_ms,
           started_wall, ended_wall, outcome, flown, gates_passed, landing_error_m, success,
-          decided_wall, plan_region_weight)
+          decided_wall)
   presses(id, seq, flight, key, t_s, step, rx_wall, rx_boot_ms, src_system, src_component,
           verdict, probability, next_key, interval_s, decided_wall)
   cuts(id, flight, normal, offset, steps, theta_at, active, reason, made_wall)
@@ -19,8 +19,6 @@ rebuild Omega_k; the last flight row not decided (decided_wall NULL) is decided 
 one without an outcome is the interrupted flight. A flight's outcome says how it ended ("flown"
 or "interrupted") and stays so once its presses are decided (version 1 overwrote it with
 "decided"; opening a version-1 file migrates it, keeping "decided" where the end is unknown).
-Version 3 adds the region penalty weight a plan was solved at (planner's penalty continuation;
-NULL in older journals, whose plans were all solved at the planner's first weight).
 A file that has tables but is not a journal (another program's SQLite file, a table with other
 columns) is refused before anything is written to it, and left as it was.
 """
@@ -46,7 +44,7 @@ VALID_KEYS = frozenset(int(k) for k in Key)
 SQLITE_HEADER = b"SQLite format 3\x00"
 MAX_PRESS_T_S = 1e6  # far beyond any flight; the live path journals presses within the flight (+ 2 s)
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS schema_version(version INTEGER NOT NULL);
@@ -55,7 +53,7 @@ CREATE TABLE IF NOT EXISTS flights(
     k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
     plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER,
     started_wall REAL, ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT,
-    landing_error_m REAL, success INTEGER, decided_wall REAL, plan_region_weight REAL);
+    landing_error_m REAL, success INTEGER, decided_wall REAL);
 CREATE TABLE IF NOT EXISTS presses(
     id INTEGER PRIMARY KEY AUTOINCREMENT, seq INTEGER NOT NULL UNIQUE, flight INTEGER NOT NULL,
     key INTEGER NOT NULL, t_s REAL NOT NULL, step INTEGER NOT NULL, rx_wall REAL NOT NULL,
@@ -91,11 +89,9 @@ def _schema_columns() -> dict[str, set[str]]:
         db.close()
 
 
-# the columns of our tables in a journal of each version read (2: flights without plan_region_weight,
-# 1: nor decided_wall)
+# the columns of our tables in a journal of each version read (1: flights without decided_wall)
 _COLUMNS = {SCHEMA_VERSION: _schema_columns()}
-_COLUMNS[2] = {**_COLUMNS[SCHEMA_VERSION], "flights": _COLUMNS[SCHEMA_VERSION]["flights"] - {"plan_region_weight"}}
-_COLUMNS[1] = {**_COLUMNS[2], "flights": _COLUMNS[2]["flights"] - {"decided_wall"}}
+_COLUMNS[1] = {**_COLUMNS[SCHEMA_VERSION], "flights": _COLUMNS[SCHEMA_VERSION]["flights"] - {"decided_wall"}}
 
 
 @dataclass(frozen=True)
@@ -129,16 +125,16 @@ class FlightRow:
     landing_error_m: float | None
     success: bool | None
     decided: bool = False  # its presses have verdicts and its cuts are made
-    plan_region_weight: float | None = None  # the planner's region weight for its plan (None: the first)
 
 
 _ABANDONED: list[sqlite3.Connection] = []  # connections that must not be closed (Store.close)
 
 
 _OUTCOMES = (None, "flown", "interrupted", "decided")  # "decided": version 1's outcome of a decided flight
+_VERDICTS = (None, "accepted", "rejected", "ignored")  # "ignored": a press in the flight that succeeded
 _FLIGHT_COL = {name: i for i, name in enumerate(("k", "theta", "volume", "cuts", "plan_status", "plan_x", "plan_u",
                                                  "t0_boot_ms", "outcome", "flown", "gates_passed", "landing_error_m",
-                                                 "success", "decided_wall", "plan_region_weight"))}
+                                                 "success"))}
 
 
 def _integer(v) -> bool:
@@ -183,11 +179,12 @@ class Store:
             version = self._check_ours()  # before anything is written: a file not ours is left as it is
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")
-            self.db.executescript(_SCHEMA)
-            if version is None:
-                self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
-            elif version < SCHEMA_VERSION:
-                self._migrate(version)
+            if version == 1:
+                self._migrate_from_1()
+            else:
+                self.db.executescript(_SCHEMA)
+                if version is None:
+                    self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
         except sqlite3.Error as err:
             self.db.close()
             raise StoreError(f"state file {self.path}: {err}") from None
@@ -244,15 +241,18 @@ class Store:
                              "it is left as it is")
         return version
 
-    def _migrate(self, version: int) -> None:
-        """To SCHEMA_VERSION in one transaction. Version 1 had no flights.decided_wall and set
-        outcome = 'decided' when it decided a flight; version 2 had no flights.plan_region_weight."""
+    def _migrate_from_1(self) -> None:
+        """Version 1 had no flights.decided_wall and set outcome = 'decided' when it decided a flight.
+        One transaction, which also reads back every row resume reads (`check_readable`): a damaged
+        journal is rolled back, and so left as it was, and a kill midway leaves version 1."""
         with self._transaction():
-            if version == 1:
-                self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
-                self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
-            self.db.execute("ALTER TABLE flights ADD COLUMN plan_region_weight REAL")
+            # the tables version 1 may lack, one statement at a time: executescript would commit first
+            for statement in filter(str.strip, _SCHEMA.split(";")):
+                self.db.execute(statement)
+            self.db.execute("ALTER TABLE flights ADD COLUMN decided_wall REAL")
+            self.db.execute("UPDATE flights SET decided_wall = ended_wall WHERE outcome = 'decided'")
             self.db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+            self.check_readable()
 
     def _write(self, sql: str, args=()) -> sqlite3.Cursor:
         try:
@@ -272,11 +272,21 @@ class Store:
 
     @contextlib.contextmanager
     def _transaction(self):
-        """One write transaction under the lock, committed (fsync: synchronous=FULL) on exit, after
-        the shared-memory check (`_check_shm`): every write goes through here."""
+        """One write transaction under the lock (BEGIN IMMEDIATE: the connection is in autocommit
+        mode, where `with db` would commit each statement on its own), committed (fsync:
+        synchronous=FULL) on exit and rolled back on any exception, after the shared-memory check
+        (`_check_shm`): every write goes through here."""
         self._check_shm()
-        with self.lock, self.db:
-            yield
+        with self.lock:
+            self.db.execute("BEGIN IMMEDIATE")
+            try:
+                yield
+                self.db.execute("COMMIT")
+            except BaseException:
+                if self.db.in_transaction:
+                    with contextlib.suppress(sqlite3.Error):
+                        self.db.execute("ROLLBACK")
+                raise
 
     def _shm_writable(self) -> bool:
         return os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
@@ -323,13 +333,13 @@ class Store:
 
     # --- flights ----------------------------------------------------------------------
     def begin_flight(self, k: int, theta, volume: float, cuts: int, plan_status: str, plan_ok: bool,
-                     plan_x: np.ndarray, plan_u: np.ndarray, plan_region_weight: float | None = None) -> None:
+                     plan_x: np.ndarray, plan_u: np.ndarray) -> None:
         """Journal theta_k and its plan before flying it (a re-flown k replaces its row)."""
         self._write("INSERT OR REPLACE INTO flights(k, theta, volume, cuts, plan_status, plan_ok, plan_x, plan_u, "
-                    "started_wall, plan_region_weight) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "started_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (k, json.dumps([float(v) for v in theta]), float(volume), int(cuts), plan_status, int(plan_ok),
                      json.dumps(np.round(plan_x, 6).tolist()), json.dumps(np.asarray(plan_u, dtype=float).tolist()),
-                     time.time(), None if plan_region_weight is None else float(plan_region_weight)))
+                     time.time()))
 
     def set_flight_start(self, k: int, t0_boot_ms: int) -> None:
         self._write("UPDATE flights SET t0_boot_ms = ? WHERE k = ?", (int(t0_boot_ms), k))
@@ -345,8 +355,7 @@ class Store:
 
     def flights(self) -> list[FlightRow]:
         rows = self._read("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
-                          "flown, gates_passed, landing_error_m, success, decided_wall, plan_region_weight "
-                          "FROM flights ORDER BY k")
+                          "flown, gates_passed, landing_error_m, success, decided_wall FROM flights ORDER BY k")
         return [self._flight_row(r) for r in rows]
 
     def _flight_row(self, r) -> FlightRow:
@@ -364,15 +373,14 @@ class Store:
         check("plan_status", r[4] is None or isinstance(r[4], str))
         check("t0_boot_ms", r[7] is None or (_integer(r[7]) and r[7] >= 0))
         check("outcome", r[8] in _OUTCOMES)
-        check("landing_error_m", r[11] is None or (_number(r[11]) and 0 <= r[11] < math.inf))
+        check("landing_error_m", r[11] is None or (_number(r[11]) and r[11] >= 0))  # inf: no track to check
         check("success", r[12] in (None, 0, 1) and not isinstance(r[12], float))
-        check("plan_region_weight", r[14] is None or (_number(r[14]) and 0 < r[14] < math.inf))
         theta = self._parse(f"flight {k}'s theta", json.loads, r[1])
         check("theta", isinstance(theta, list) and len(theta) > 0 and all(_number(v) and math.isfinite(v) for v in theta))
         gates = None if r[10] is None else self._parse(f"flight {k}'s gates_passed", json.loads, r[10])
         check("gates_passed", gates is None or (isinstance(gates, list) and all(isinstance(g, bool) for g in gates)))
         return FlightRow(k, theta, r[2], r[3], r[4], _arr(r[5]), _arr(r[6]), r[7], r[8], _arr(r[9]), gates,
-                         r[11], None if r[12] is None else bool(r[12]), r[13] is not None, r[14])
+                         r[11], None if r[12] is None else bool(r[12]), r[13] is not None)
 
     def check_readable(self) -> None:
         """Read every row resume reads; StoreError naming the first corrupt one (checked before
@@ -445,7 +453,7 @@ class Store:
                 and isinstance(t_s, (int, float)) and 0.0 <= t_s <= MAX_PRESS_T_S):
             raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (flight {flight!r}, key {key!r}, "
                              f"t_s {t_s!r}, step {step!r})")
-        if verdict not in (None, "accepted", "rejected") or not (
+        if verdict not in _VERDICTS or not (
                 probability is None or (_number(probability) and 0.0 <= probability <= 1.0)):
             raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (verdict {verdict!r}, "
                              f"probability {probability!r})")

@@ -476,8 +476,7 @@ class TeachingLoop:
         out = self.announcer
         plan = self.session.plan
         learner = self.session.learner
-        self.store.begin_flight(k, plan.theta, learner.volume, len(learner.cuts), plan.status, plan.ok, plan.x, plan.u,
-                                plan.region_weight)
+        self.store.begin_flight(k, plan.theta, learner.volume, len(learner.cuts), plan.status, plan.ok, plan.x, plan.u)
         self.open_flight = k
         t0_s = self.vehicle.time_s() + FLIGHT_LEAD_S
         t0_ms = int(round(t0_s * 1e3))

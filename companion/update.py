@@ -130,7 +130,7 @@ class Update:
         if row.plan_u is None:
             return None
         try:
-            return self.session.planner.journaled_plan(row.theta, row.plan_u, row.plan_region_weight)
+            return self.session.planner.journaled_plan(row.theta, row.plan_u)
         except (PlannerError, ValueError) as err:
             log.warning("resume: flight %d's journaled plan is not usable (%s)", row.k, err)
             return None

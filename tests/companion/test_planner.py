@@ -137,6 +137,41 @@ def test_that_the_penalty_continuation_brings_corner_plans_back_into_the_region(
     _assert_sound(plan, planner)
 
 
+def test_that_a_continuation_pass_that_fails_keeps_the_first_passs_plan_and_weight(monkeypatch):
+    import osqp
+
+    theta = np.array([-8.0, -8.0, 8.0, 0.0])
+    single = Planner(SCENARIO, "4d", settings=PlannerSettings(region_weight_max=1e4)).solve(theta)
+    planner = Planner(SCENARIO, "4d")
+    real_qp = Planner._qp
+
+    def qp(self, q, y_warm):
+        if self._penalty_w[0] > self.settings.region_weight:
+            raise osqp.OSQPException(4)
+        return real_qp(self, q, y_warm)
+
+    monkeypatch.setattr(Planner, "_qp", qp)
+    plan = planner.solve(theta)
+    assert plan.region_weight == planner.settings.region_weight and plan.status == single.status
+    np.testing.assert_allclose(plan.u, single.u, atol=1e-6)
+    assert planner._penalty_w[0] == planner.settings.region_weight
+
+
+def test_that_the_first_weight_is_restored_when_a_pass_raises(monkeypatch):
+    planner = Planner(SCENARIO, "4d")
+    real_iterate = Planner._iterate
+
+    def iterate(self, *args):
+        if self._penalty_w[0] > self.settings.region_weight:
+            raise RuntimeError("boom")
+        return real_iterate(self, *args)
+
+    monkeypatch.setattr(Planner, "_iterate", iterate)
+    with pytest.raises(RuntimeError):
+        planner.solve(np.array([-8.0, -8.0, 8.0, 0.0]))
+    assert planner._penalty_w[0] == planner.settings.region_weight and planner._region_band_m == 0.0
+
+
 def test_that_a_continued_plans_control_gradient_is_that_of_the_objective_at_its_weight():
     """The cut of a plan solved at a raised w differentiates J + w |e|^2 at that w (finite differences
     through the nonlinear rollout), not the first weight's objective."""

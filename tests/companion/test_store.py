@@ -1,5 +1,7 @@
 """The journal: resends counted once, verdicts and cuts in one transaction, undo, reopen."""
 import sqlite3
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -92,42 +94,86 @@ def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
     db.close()
     s = Store(path)
     assert [(f.k, f.outcome, f.decided) for f in s.flights()] == [(1, "decided", True), (2, None, False)]
-    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
     s.close()
     assert [f.decided for f in Store(path).flights()] == [True, False]  # reopening does not migrate again
 
 
-def test_that_a_version_2_journal_is_migrated_keeping_its_flights(tmp_path):
-    path = tmp_path / "v2.db"
-    s = Store(path)
-    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
-    s.close()
-    db = sqlite3.connect(str(path))  # what a version-2 companion wrote: no plan_region_weight
-    db.executescript("ALTER TABLE flights DROP COLUMN plan_region_weight; UPDATE schema_version SET version = 2;")
+_V1_SCHEMA = """
+    CREATE TABLE schema_version(version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
+    CREATE TABLE flights(k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
+        plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER, started_wall REAL,
+        ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT, landing_error_m REAL, success INTEGER);
+    INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (1, '[0, 0, 0, 0.25]', 0, 5.0, 'decided');
+"""
+
+
+def test_that_a_damaged_version_1_journal_is_refused_before_it_is_migrated(tmp_path):
+    # the migration used to commit before the rows were read: the file was changed, then refused
+    path = tmp_path / "v1.db"
+    db = sqlite3.connect(str(path))
+    db.executescript("PRAGMA journal_mode=WAL;" + _V1_SCHEMA + "UPDATE flights SET success = 'yes';")  # as v1 wrote
     db.close()
-    s = Store(path)
-    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == 3
-    assert [(f.k, f.plan_region_weight) for f in s.flights()] == [(1, None)]
+    before = path.read_bytes()
+    with pytest.raises(StoreError, match="flight 1's success is corrupt"):
+        Store(path)
+    assert path.read_bytes() == before
+    db = sqlite3.connect(str(path))
+    assert db.execute("SELECT version FROM schema_version").fetchone()[0] == 1
+    assert "decided_wall" not in {r[1] for r in db.execute("PRAGMA table_info(flights)")}
+    db.close()
+
+
+def test_that_a_migration_killed_midway_leaves_version_1_and_migrates_on_the_next_start(tmp_path):
+    # each statement used to commit on its own: a kill between them left a file no companion could open
+    path = tmp_path / "v1.db"
+    db = sqlite3.connect(str(path))
+    db.executescript(_V1_SCHEMA)
+    db.close()
+    kill = (
+        "import os, sqlite3, sys\n"
+        "real = sqlite3.connect\n"
+        "def connect(*a, **k):\n"
+        "    db = real(*a, **k)\n"
+        "    db.set_trace_callback(lambda sql: os._exit(9) if sql.startswith('UPDATE schema_version') else None)\n"
+        "    return db\n"
+        "sqlite3.connect = connect\n"
+        "from companion.store import Store\n"
+        "Store(sys.argv[1])\n")
+    res = subprocess.run([sys.executable, "-c", kill, str(path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 9, res.stderr
+    s = Store(path)  # no "unknown column decided_wall"
+    assert [(f.k, f.decided) for f in s.flights()] == [(1, True)]
+    assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION
     s.close()
 
 
-def test_that_a_plans_region_weight_is_journaled_and_restored(tmp_path):
-    from companion.planner import Planner
-    from companion.scenario import load_scenario
-
-    planner = Planner(load_scenario("paper"), "4d")
-    plan = planner.solve(np.array([-8.0, -8.0, 8.0, 0.0]))  # a plan of the penalty continuation
-    assert plan.region_weight > planner.settings.region_weight
+def test_that_a_decision_that_fails_midway_writes_nothing(tmp_path):
+    # decide_flight's verdicts, cuts and decided flag are one transaction: a cut that cannot be
+    # written (here a NaN offset, NULL in a NOT NULL column) leaves the verdicts undecided too
     s = Store(tmp_path / "s.db")
-    s.begin_flight(1, plan.theta, 1.0, 0, plan.status, plan.ok, plan.x, plan.u, plan.region_weight)
-    row = s.flights()[0]
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.add_press(1, 1, 3, 1.0, 10, None, 255, 190)
+    bad = Hyperplane(np.array([0.6, 0.8, 0.0, 0.0]), float("nan"), (10,))
+    with pytest.raises(StoreError):
+        s.decide_flight(1, [(1, "accepted", 0.9, None, None)], [(bad, True, "applied")], [0, 0, 0, 0.25])
+    assert s.presses()[0].verdict is None and not s.flights()[0].decided and s.active_cuts() == []
+    s.add_press(2, 1, 4, 2.0, 20, None, 255, 190)  # the journal is still writable
+    assert len(s.presses()) == 2
     s.close()
-    assert row.plan_region_weight == plan.region_weight
-    restarted = Planner(load_scenario("paper"), "4d")  # the companion after a restart
-    again = restarted.journaled_plan(row.theta, row.plan_u, row.plan_region_weight)
-    assert again.region_weight == plan.region_weight
-    for before, after in zip(planner.control_gradient(plan), restarted.control_gradient(again)):
-        np.testing.assert_allclose(after, before, rtol=1e-9, atol=1e-9)  # the same cuts as without the restart
+
+
+def test_that_what_the_live_path_writes_at_a_success_and_an_unchecked_landing_reads_back(tmp_path):
+    # presses of the flight that succeeded are journaled "ignored"; a flown track too short to check
+    # has landing error inf: both were refused as corrupt by the first version of the row checks
+    s = Store(tmp_path / "s.db")
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.add_press(1, 1, 3, 1.0, 10, None, 255, 190)
+    s.end_flight(1, "flown", np.zeros((1, 3)), [False, False], float("inf"), False)
+    s.decide_flight(1, [(1, "ignored", None, None, None)], [], [0, 0, 0, 0.25])
+    s.check_readable()
+    assert s.presses()[0].verdict == "ignored" and s.flights()[0].landing_error_m == float("inf")
+    s.close()
 
 
 def _journal_with_one_decided_flight(path):
@@ -176,8 +222,6 @@ def _journal_with_one_decided_flight(path):
     ("UPDATE cuts SET steps = '[-3]'", "cut 1"),
     ("UPDATE cuts SET normal = '[NaN, 0.8, 0, 0]'", "cut 1"),
     ("UPDATE cuts SET offset = 'x'", "cut 1"),
-    ("UPDATE flights SET plan_region_weight = -1.0", "flight 1's plan_region_weight"),
-    ("UPDATE flights SET plan_region_weight = 'stiff'", "flight 1's plan_region_weight"),
 ])
 def test_that_a_damaged_journal_is_refused_naming_the_row_and_kept(tmp_path, sql, what):
     # each of these ended resume in a traceback (a fuzzing review edited the journal by hand)
