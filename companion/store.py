@@ -279,14 +279,15 @@ class Store:
         self._check_shm()
         with self.lock:
             self.db.execute("BEGIN IMMEDIATE")
+            committed = False
             try:
                 yield
                 self.db.execute("COMMIT")
-            except BaseException:
-                if self.db.in_transaction:
+                committed = True
+            finally:
+                if not committed and self.db.in_transaction:
                     with contextlib.suppress(sqlite3.Error):
                         self.db.execute("ROLLBACK")
-                raise
 
     def _shm_writable(self) -> bool:
         return os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
