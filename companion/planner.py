@@ -87,13 +87,14 @@ class PlannerSettings:
     max_backtracks: int = 10
     region_weight: float = 1e4  # exterior penalty w * (distance outside the region)^2 per sample
     # penalty continuation: a plan that ends further than region_tol_m outside the region (theta near
-    # Omega_0's faces pushing into a wall, where 2 w e balances the cost's pull: up to 19 cm out at
+    # Omega_0's faces pushing into a wall, where 2 w e balances the cost's pull: up to 18.7 cm out at
     # w = 1e4, 48 cm from a far warm start) is solved on from where it stands with w times
     # region_weight_growth, up to region_weight_max, the QP's model then also curved on samples within
-    # region_tol_m inside a wall. Measured (2026-12-19) on 50 random theta on Omega_0's faces: one pass
-    # to 1e8 leaves every plan within 9 mm (10 or 100 times per pass left some 1-5 cm out, their line
-    # searches failing on the stiffer penalty). A tolerance of 1-3 cm instead of 5 would keep more plans
-    # within 1 cm, but the bench's sequence has re-plans 1.3-3 cm out (concave theta_1 at the start,
+    # 1 cm inside a wall. Measured (2026-12-19) on 50 random theta on Omega_0's faces: with a 1 cm
+    # trigger, one pass to 1e8 left every plan within 9 mm (10 or 100 times per pass left some 1-5 cm
+    # out, their line searches failing on the stiffer penalty); with this 5 cm trigger all end within
+    # 5 cm (at w = 1e4 alone: up to 18.7 cm). A tolerance of 1-3 cm would keep more plans within
+    # 1 cm, but the bench's sequence has re-plans 1.3-3 cm out (concave theta_1 at the start,
     # which lies on the region's face): 230 -> 348-559 QPs and a 2-3x slower iteration. The setpoint
     # fence (companion.daemon) clips what is flown to the region in any case.
     region_tol_m: float = 0.05
