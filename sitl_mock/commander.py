@@ -10,7 +10,8 @@ Offboard (PX4-NOTES.md): a setpoint stream (> 2 Hz, gaps <= 0.5 s) must have run
 mode switches at once. No setpoint for COM_OF_LOSS_T in OFFBOARD -> failsafe:
 COM_OBL_RC_ACT = 4 lands at once; any other value holds (AUTO.LOITER) for
 COM_FAIL_ACT_T and then lands (with no RC to take over, a hold forever would strand the
-vehicle). Landed for COM_DISARM_LAND -> disarm; armed on the ground without a take-off
+vehicle). A hold entered in the air holds where braking from the present velocity ends
+(PX4's navigator for a multirotor), not where it began. Landed for COM_DISARM_LAND -> disarm; armed on the ground without a take-off
 for COM_DISARM_PRFLT -> disarm.
 """
 from __future__ import annotations
@@ -61,8 +62,9 @@ class Mode(enum.Enum):
 class Commander:
     """Arming and mode state machine of one vehicle (see the module docstring)."""
 
-    def __init__(self, params: ParamStore, home_enu_m=(0.0, 0.0, 0.0)) -> None:
+    def __init__(self, params: ParamStore, home_enu_m=(0.0, 0.0, 0.0), brake_acc_m_s2: float = 2.0) -> None:
         self.params = params
+        self.brake_acc_m_s2 = float(brake_acc_m_s2)  # the controller's (ControllerGains.brake_acc_m_s2)
         self.home_enu_m = tuple(float(v) for v in home_enu_m)
         self.armed = False
         self.mode = Mode.HOLD
@@ -191,12 +193,23 @@ class Commander:
         self.mode, self._mode_since_s = mode, t_s
         if self._state is not None:
             self._anchor(self._state)
+            if mode is Mode.HOLD and not self.landed:
+                self._anchor_at_braking_stop(self._state)
         if mode is Mode.TAKEOFF:
             self._takeoff_alt_m = self.home_enu_m[2] + self.params["MIS_TAKEOFF_ALT"]
 
     def _anchor(self, state) -> None:
         self._anchor_enu_m = (state[0], state[1], state[2])
         self._anchor_yaw_rad = yaw_of(state[6:10])
+
+    def _anchor_at_braking_stop(self, state) -> None:
+        """Hold where braking from the present horizontal velocity ends, as PX4's navigator does
+        for a multirotor (`calculate_breaking_stop`: otherwise the vehicle overshoots the point
+        where Hold began and comes back): per axis v |v| / (2 a), with the deceleration the
+        controller's square-root position law brakes at. The altitude stays the present one."""
+        k = 0.5 / self.brake_acc_m_s2
+        self._anchor_enu_m = (state[0] + k * state[3] * abs(state[3]), state[1] + k * state[4] * abs(state[4]),
+                              state[2])
 
     def _takeoff(self, t_s: float, state) -> Setpoint:
         if self.landed:  # the climb starts from where it stands when the motors come on

@@ -98,7 +98,7 @@ class Vehicle:
         self.home_ned_m = enu_to_ned(home)
         self.plant = Plant(c.plant, hover_state(home, c.yaw_enu_rad), wind=c.wind, noise=c.noise, seed=c.seed)
         self.controller = Controller(c.plant, c.gains)
-        self.commander = Commander(self.params, home)
+        self.commander = Commander(self.params, home, c.gains.brake_acc_m_s2)
         self.link = link or UdpLink(c.url)
         self.counters: collections.Counter = collections.Counter({k: 0 for k in REJECT_KEYS})
         self._parser = Parser(self.counters, c.signing_key)

@@ -274,3 +274,34 @@ def test_that_a_signing_vehicles_telemetry_keeps_the_clocks_time_for_a_companion
     later = Parser(collections.Counter(), key)  # a companion that starts now
     assert [m.get_type() for m in later.parse(sent[1])] == ["COMMAND_ACK"]
     assert abs(vehicle._mav.signing.timestamp - (time.time() - 1420070400) * 100_000) < 100_000
+
+
+@pytest.mark.parametrize("speed_m_s", [5.0, 10.0])
+def test_that_a_failsafe_hold_at_speed_stops_at_the_braking_point_without_coming_back(speed_m_s):
+    # PX4's navigator holds a multirotor where braking ends (calculate_breaking_stop); anchored where
+    # Hold began, the vehicle overshot it by 4.8 m at 5 m/s and 14.5 m at 10 m/s, then flew back
+    from sitl_mock.controller import Controller
+    from sitl_mock.physics import Plant, PlantParams
+
+    pp = PlantParams()
+    cmd = Commander(ParamStore({"COM_OBL_RC_ACT": 0, "COM_FAIL_ACT_T": 25.0}))
+    start = hover_state((0, 0, 10))
+    start[3] = speed_m_s
+    plant, ctrl = Plant(pp, start), Controller(pp)
+    forward = Setpoint(vel_enu_m_s=(speed_m_s, 0.0, 0.0))
+    t, k, xs, x_hold = 0.0, 0, [], None
+    while t < 20.0:
+        if t < 3.0 and k % 5 == 0:  # the stream, then nothing: offboard lost
+            cmd.on_setpoint(t, forward)
+        if k == int(round(1.2 / pp.dt_s)):
+            assert cmd.request_mode(t, Mode.OFFBOARD) == ACCEPTED and cmd.request_arm(t, True) == ACCEPTED
+        sp = cmd.update(t, plant.estimate(), on_ground=False) if k >= int(round(1.2 / pp.dt_s)) else forward
+        if x_hold is None and cmd.failsafe and cmd.mode is Mode.HOLD:
+            x_hold = plant.state[0]
+        plant.step(ctrl.update(plant.estimate(), sp, pp.dt_s), pp.dt_s)
+        t, k = t + pp.dt_s, k + 1
+        xs.append(plant.state[0])
+    assert cmd.failsafe and x_hold is not None
+    braking_m = speed_m_s ** 2 / (2 * cmd.brake_acc_m_s2)
+    assert xs[-1] == pytest.approx(x_hold + braking_m, abs=0.5)
+    assert max(xs) - xs[-1] < 0.2  # stopped, not overshot and flown back
