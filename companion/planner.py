@@ -451,8 +451,8 @@ class Planner:
                 self._set_region_weight(weight)
                 x, u, status, osqp_status, kkt, n = self._iterate(theta, x, u, base)
                 iterations += n
-                if earlier is not None and status.startswith("qp_failed"):
-                    # a stiffer pass that could not even start keeps the earlier pass's plan and weight
+                if earlier is not None and (status.startswith("qp_failed") or not np.all(np.isfinite(x))):
+                    # a stiffer pass whose QP failed keeps the earlier pass's plan and weight
                     x, u, status, osqp_status, kkt, weight = earlier
                     break
                 out_m = float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0))
