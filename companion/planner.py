@@ -58,6 +58,10 @@ from companion.hyperplane import control_gradient_affine
 from companion.scenario import Scenario
 
 
+# the continuation's passes also curve P on samples this far inside a wall (else the stiff model pushes
+# samples just inside out, where it has no curvature, and the line search fails)
+REGION_BAND_M = 0.01
+
 # OSQP outcomes whose x is a usable step direction (the line search judges it on the true model)
 _USABLE_QP = frozenset(int(v) for v in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
                                           osqp.SolverStatus.OSQP_MAX_ITER_REACHED))
@@ -127,7 +131,7 @@ class PlanResult:
     osqp_status: str
     kkt_residual: float
     solve_ms: float
-    region_weight: float = 1e4  # the region penalty's w the plan is stationary for (penalty continuation)
+    region_weight: float  # the region penalty's w the plan is stationary for (penalty continuation)
 
     @property
     def pos_enu_m(self) -> np.ndarray:
@@ -240,7 +244,6 @@ class Planner:
         self.vel_lo_m_s = np.array([-s.vel_xy_max_m_s, -s.vel_xy_max_m_s, -s.vel_down_max_m_s])
         self.vel_hi_m_s = np.array([s.vel_xy_max_m_s, s.vel_xy_max_m_s, s.vel_up_max_m_s])
         self._penalty_w = np.repeat([s.region_weight, s.velocity_weight], 3)  # per column of region_excess
-        self._region_band_m = 0.0
         self._pos_lo = np.tile(self.region_lo_m - s.region_hard_slack_m, n_t)
         self._pos_hi = np.tile(self.region_hi_m + s.region_hard_slack_m, n_t)
         self._zero = np.zeros(self.n_var)
@@ -281,8 +284,7 @@ class Planner:
         d = base.ravel().copy()
         active = self.region_excess(x[1:]) != 0
         band = self._region_band_m
-        if band > 0:  # the continuation's passes: also samples within `band` inside a wall (else the
-            # stiff model pushes samples just inside out, where it has no curvature, and the search fails)
+        if band > 0:  # the continuation's passes (REGION_BAND_M)
             r = x[1:, IDX_R]
             active[:, :3] |= (r > self.region_hi_m - band) | (r < self.region_lo_m + band)
         d[self._rv_idx] += 2.0 * (self._penalty_w * active).ravel()
@@ -324,7 +326,11 @@ class Planner:
     def _set_region_weight(self, region_weight: float) -> None:
         """The region penalty's w for the merit, its gradient and P (velocity weight unchanged)."""
         self._penalty_w[:3] = region_weight
-        self._region_band_m = 0.0 if region_weight <= self.settings.region_weight else 0.01
+
+    @property
+    def _region_band_m(self) -> float:
+        """How far inside a wall P is curved too: REGION_BAND_M in the continuation's passes, else 0."""
+        return REGION_BAND_M if self._penalty_w[0] > self.settings.region_weight else 0.0
 
     def region_penalty_grad(self, x: np.ndarray, region_weight: float | None = None) -> np.ndarray:
         """d P / d x of the region and velocity penalty for states (N, 13) (zero outside the r, v rows),
@@ -451,13 +457,14 @@ class Planner:
                 self._set_region_weight(weight)
                 x, u, status, osqp_status, kkt, n = self._iterate(theta, x, u, base)
                 iterations += n
-                if earlier is not None and (status.startswith("qp_failed") or not np.all(np.isfinite(x))):
+                failed = status.startswith("qp_failed") or not np.all(np.isfinite(x))
+                if failed and earlier is not None:
                     # a stiffer pass whose QP failed keeps the earlier pass's plan and weight
                     x, u, status, osqp_status, kkt, weight = earlier
                     break
-                out_m = float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0))
-                if (weight >= s.region_weight_max or out_m <= s.region_tol_m or status.startswith("qp_failed")
-                        or not np.all(np.isfinite(x))):
+                if failed or weight >= s.region_weight_max:
+                    break
+                if float(np.max(np.abs(self.region_excess(x[1:])[:, :3]), initial=0.0)) <= s.region_tol_m:
                     break
                 earlier = x, u, status, osqp_status, kkt, weight
                 weight = min(weight * s.region_weight_growth, s.region_weight_max)

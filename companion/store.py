@@ -132,9 +132,9 @@ _ABANDONED: list[sqlite3.Connection] = []  # connections that must not be closed
 
 _OUTCOMES = (None, "flown", "interrupted", "decided")  # "decided": version 1's outcome of a decided flight
 _VERDICTS = (None, "accepted", "rejected", "ignored")  # "ignored": a press in the flight that succeeded
-_FLIGHT_COL = {name: i for i, name in enumerate(("k", "theta", "volume", "cuts", "plan_status", "plan_x", "plan_u",
-                                                 "t0_boot_ms", "outcome", "flown", "gates_passed", "landing_error_m",
-                                                 "success"))}
+_FLIGHT_COLUMNS = ("k", "theta", "volume", "cuts", "plan_status", "plan_x", "plan_u", "t0_boot_ms", "outcome",
+                   "flown", "gates_passed", "landing_error_m", "success", "decided_wall")  # FlightRow reads these
+_FLIGHT_COL = {name: i for i, name in enumerate(_FLIGHT_COLUMNS)}
 
 
 def _integer(v) -> bool:
@@ -355,8 +355,7 @@ class Store:
                      int(bool(success)), k))
 
     def flights(self) -> list[FlightRow]:
-        rows = self._read("SELECT k, theta, volume, cuts, plan_status, plan_x, plan_u, t0_boot_ms, outcome, "
-                          "flown, gates_passed, landing_error_m, success, decided_wall FROM flights ORDER BY k")
+        rows = self._read(f"SELECT {', '.join(_FLIGHT_COLUMNS)} FROM flights ORDER BY k")
         return [self._flight_row(r) for r in rows]
 
     def _flight_row(self, r) -> FlightRow:
@@ -451,7 +450,7 @@ class Store:
         within MAX_PRESS_T_S): a row damaged by hand is refused, never a traceback on resume."""
         seq, flight, key, t_s, step, verdict, probability = r
         if not (_integer(seq) and _integer(flight) and _integer(step) and key in VALID_KEYS
-                and isinstance(t_s, (int, float)) and 0.0 <= t_s <= MAX_PRESS_T_S):
+                and _number(t_s) and 0.0 <= t_s <= MAX_PRESS_T_S):
             raise StoreError(f"state file {self.path}: press {seq!r} is corrupt (flight {flight!r}, key {key!r}, "
                              f"t_s {t_s!r}, step {step!r})")
         if verdict not in _VERDICTS or not (

@@ -25,8 +25,9 @@ def _gate_outline(g):
 
 
 def _check_flights(flights, state_db) -> None:
-    """StoreError naming the flight whose trajectories are not (N, 3+) arrays or whose theta is not
-    as many finite numbers as the others' (a damaged journal: refused, not drawn half-way)."""
+    """StoreError naming the flight whose trajectories are not (N, 3+) arrays or whose theta has not
+    as many weights as the others' (a damaged journal: refused, not drawn half-way; that each theta
+    is a list of finite numbers, `Store.flights` checks)."""
     from companion.store import StoreError
 
     n_weights = None  # the first flight's theta length: every flight's must match it
@@ -35,15 +36,9 @@ def _check_flights(flights, state_db) -> None:
             a = getattr(f, name)
             if a is not None and len(a) and (np.ndim(a) != 2 or np.shape(a)[1] < 3):
                 raise StoreError(f"{state_db}: flight {f.k}: {name} is not an array of positions (shape {np.shape(a)})")
-        try:
-            theta = np.asarray(f.theta, dtype=float)
-        except (TypeError, ValueError):
-            theta = np.empty((0, 0))
-        if theta.ndim != 1 or not len(theta) or not np.all(np.isfinite(theta)):
-            raise StoreError(f"{state_db}: flight {f.k}: theta is not a list of finite numbers ({f.theta!r})"[:200])
-        if n_weights is not None and len(theta) != n_weights:
-            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(theta)} weights, earlier flights {n_weights}")
-        n_weights = len(theta)
+        if n_weights is not None and len(f.theta) != n_weights:
+            raise StoreError(f"{state_db}: flight {f.k}: theta has {len(f.theta)} weights, earlier flights {n_weights}")
+        n_weights = len(f.theta)
 
 
 def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None = None) -> list[Path]:

@@ -11,8 +11,8 @@ mode switches at once. No setpoint for COM_OF_LOSS_T in OFFBOARD -> failsafe:
 COM_OBL_RC_ACT = 4 lands at once; any other value holds (AUTO.LOITER) for
 COM_FAIL_ACT_T and then lands (with no RC to take over, a hold forever would strand the
 vehicle). A hold entered in the air holds where braking from the present velocity ends
-(PX4's navigator for a multirotor), not where it began. Landed for COM_DISARM_LAND -> disarm; armed on the ground without a take-off
-for COM_DISARM_PRFLT -> disarm.
+(PX4's navigator for a multirotor), not where it began. Landed for COM_DISARM_LAND -> disarm;
+armed on the ground without a take-off for COM_DISARM_PRFLT -> disarm.
 """
 from __future__ import annotations
 

@@ -94,7 +94,7 @@ class Vehicle:
         self.config = c = config or VehicleConfig()
         self.params = ParamStore(c.params)
         self.sys_id = int(self.params["MAV_SYS_ID"])
-        home = (c.home_enu_m[0], c.home_enu_m[1], max(c.home_enu_m[2], c.plant.ground_z_m))
+        home = tuple(c.home_enu_m)  # VehicleConfig refuses one below the ground
         self.home_ned_m = enu_to_ned(home)
         self.plant = Plant(c.plant, hover_state(home, c.yaw_enu_rad), wind=c.wind, noise=c.noise, seed=c.seed)
         self.controller = Controller(c.plant, c.gains)

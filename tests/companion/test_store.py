@@ -80,15 +80,19 @@ def test_that_deciding_a_flight_keeps_how_it_ended(tmp_path):
     s.close()
 
 
+_V1_SCHEMA = """
+    CREATE TABLE schema_version(version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
+    CREATE TABLE flights(k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
+        plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER, started_wall REAL,
+        ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT, landing_error_m REAL, success INTEGER);
+    INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (1, '[0, 0, 0, 0.25]', 0, 5.0, 'decided');
+"""
+
+
 def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
     path = tmp_path / "v1.db"
     db = sqlite3.connect(str(path))
-    db.executescript("""
-        CREATE TABLE schema_version(version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
-        CREATE TABLE flights(k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
-            plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER, started_wall REAL,
-            ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT, landing_error_m REAL, success INTEGER);
-        INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (1, '[0, 0, 0, 0.25]', 0, 5.0, 'decided');
+    db.executescript(_V1_SCHEMA + """
         INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (2, '[0, 0, 0, 0.25]', 0, 9.0, NULL);
     """)
     db.close()
@@ -97,15 +101,6 @@ def test_that_a_version_1_journal_is_migrated_and_resumes_the_same(tmp_path):
     assert s.db.execute("SELECT version FROM schema_version").fetchone()[0] == SCHEMA_VERSION == 2
     s.close()
     assert [f.decided for f in Store(path).flights()] == [True, False]  # reopening does not migrate again
-
-
-_V1_SCHEMA = """
-    CREATE TABLE schema_version(version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
-    CREATE TABLE flights(k INTEGER PRIMARY KEY, theta TEXT NOT NULL, volume REAL, cuts INTEGER NOT NULL,
-        plan_status TEXT, plan_ok INTEGER, plan_x TEXT, plan_u TEXT, t0_boot_ms INTEGER, started_wall REAL,
-        ended_wall REAL, outcome TEXT, flown TEXT, gates_passed TEXT, landing_error_m REAL, success INTEGER);
-    INSERT INTO flights(k, theta, cuts, ended_wall, outcome) VALUES (1, '[0, 0, 0, 0.25]', 0, 5.0, 'decided');
-"""
 
 
 def test_that_a_damaged_version_1_journal_is_refused_before_it_is_migrated(tmp_path):
