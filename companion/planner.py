@@ -139,11 +139,6 @@ class PlanResult:
         return self.x[:, IDX_R]
 
 
-def _lower_cost(plan: PlanResult, cold: PlanResult) -> PlanResult:
-    """The cold-restarted plan where it converged to a lower cost, or the first is not finite."""
-    return cold if not math.isfinite(plan.cost) or (cold.ok and cold.cost < plan.cost) else plan
-
-
 class Planner:
     """Set up once per (scenario, cost family); `solve(theta)` warm-starts from the last plan."""
 
@@ -354,6 +349,19 @@ class Planner:
         excess = self.region_excess(x[1:])
         return self.cost(theta, x, u) + float((self._penalty_w * excess * excess).sum())
 
+    def _lower_objective(self, plan: PlanResult, other: PlanResult) -> bool:
+        """Whether `plan` has the lower objective J + P of the two, P (the region and velocity penalty)
+        at the larger of their region weights: plans solved at different weights (penalty
+        continuation) are compared by one objective, and a plan that leaves the region for a lower J
+        does not win by leaving it."""
+        w = np.concatenate([np.full(3, max(plan.region_weight, other.region_weight)), self._penalty_w[3:]])
+
+        def objective(p: PlanResult) -> float:
+            excess = self.region_excess(p.x[1:])
+            return p.cost + float((w * excess * excess).sum())
+
+        return objective(plan) < objective(other)
+
     def _feedback_gains(self, theta, a_mats, b_mats) -> np.ndarray:
         """LQR gains K_t of the QP's model (Riccati recursion, inequality constraints ignored).
 
@@ -408,11 +416,11 @@ class Planner:
         """Plan for theta; warm-starts from `u_init`, else the last plan, else hover.
 
         If the warm-started SQP does not converge, a second solve from hover is tried
-        (settings.cold_restart; not when the first was from hover) and the plan with the lower
-        cost is kept; if that has not
-        converged either, a third from `fallback_u` (when set), kept if it converges or costs
-        less: many theta have several local optima (hovering at the start, stopping short),
-        and a warm start can sit in the wrong basin."""
+        (settings.cold_restart; not when the first was from hover), kept if it converged to a lower
+        objective (`_lower_objective`: J plus the penalty at the larger of the two plans' region
+        weights); if that has not converged either, a third from `fallback_u` (when set), kept if
+        it converges or has the lower objective: many theta have several local optima (hovering at
+        the start, stopping short), and a warm start can sit in the wrong basin."""
         t_start = time.perf_counter()
         theta = self.family.check_theta(theta)
         warm, from_hover = None, False
@@ -423,10 +431,12 @@ class Planner:
         plan = self._sqp(theta, u_init, warm)
         # a plan depends on its first guess only, so hover is tried once at most
         if not plan.ok and self.settings.cold_restart and not from_hover:
-            plan = _lower_cost(plan, self._sqp(theta, self.initial_guess()))
+            cold = self._sqp(theta, self.initial_guess())
+            if not math.isfinite(plan.cost) or (cold.ok and self._lower_objective(cold, plan)):
+                plan = cold
         if not plan.ok and self.fallback_u is not None:
             alt = self._sqp(theta, self.fallback_u)
-            if alt.ok or alt.cost < plan.cost:
+            if alt.ok or self._lower_objective(alt, plan):
                 plan = alt
         plan = replace(plan, solve_ms=1e3 * (time.perf_counter() - t_start))
         if not (np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and math.isfinite(plan.cost)):

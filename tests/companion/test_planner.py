@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -319,3 +320,36 @@ def test_that_a_scenario_plans_cannot_fly_is_refused_by_the_planner(edit, says):
     scenario = parse_scenario(data)  # a sound file as such ...
     with pytest.raises(PlannerError, match=says):  # ... that plans cannot fly
         Planner(scenario, "4d")
+
+
+def _unconverged_and_lower_cost_plans():
+    """A real plan that has not converged (one SQP iteration), and a converged-looking copy of it with a
+    lower J whose positions lie 0.5 m above the region's ceiling."""
+    theta = np.array([0.0, 0.0, 0.03, 0.25])
+    first = Planner(SCENARIO, "4d", settings=PlannerSettings(max_sqp_iterations=1, cold_restart=False)).solve(theta)
+    assert not first.ok
+    x_out = first.x.copy()
+    x_out[1:, 2] = SCENARIO.region_hi_m[2] + 0.5
+    return theta, first, replace(first, x=x_out, cost=first.cost - 1.0, ok=True, status="converged")
+
+
+@pytest.mark.parametrize("outside", [True, False])
+@pytest.mark.parametrize("restart", ["hover", "fallback"])
+def test_that_a_restart_wins_by_the_objective_with_the_penalty_not_by_j_alone(monkeypatch, outside, restart):
+    """solve() keeps a restart's plan (from hover, or from fallback_u after a solve from hover) only
+    where J plus the region penalty is lower: a plan that lowers J by leaving the region loses; the
+    same plan inside the region wins."""
+    theta, first, lower = _unconverged_and_lower_cost_plans()
+    if not outside:
+        lower = replace(lower, x=first.x)
+    if restart == "fallback":
+        lower = replace(lower, ok=False, status="max_iterations")  # kept for its objective alone
+    plans = iter([first, lower])
+    monkeypatch.setattr(Planner, "_sqp", lambda self, *args: next(plans))
+    planner = Planner(SCENARIO, "4d")
+    if restart == "hover":
+        planner.last = first  # a warm start, so that the cold restart from hover is tried
+    else:
+        planner.fallback_u = first.u  # no last plan: the first solve is from hover, then fallback_u
+    plan = planner.solve(theta)
+    np.testing.assert_array_equal(plan.x, lower.x if not outside else first.x)
