@@ -20,7 +20,10 @@ one without an outcome is the interrupted flight. A flight's outcome says how it
 or "interrupted") and stays so once its presses are decided (version 1 overwrote it with
 "decided"; opening a version-1 file migrates it, keeping "decided" where the end is unknown).
 A file that has tables but is not a journal (another program's SQLite file, a table with other
-columns) is refused before anything is written to it, and left as it was.
+columns) is refused before anything is written to it, and left as it was. Readers that only look
+(`lfc report`, the demo's table) open `Store(path, read_only=True)`, an in-memory copy: the file is
+never written, not even to migrate it (SQLite may leave empty PATH-wal and PATH-shm beside it, as
+any WAL reader does).
 """
 from __future__ import annotations
 
@@ -159,38 +162,69 @@ def _arr(text):
 class Store:
     """The journal. Every write method commits before it returns."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, read_only: bool = False) -> None:
+        """Open (or create) the journal at `path`. With `read_only`, the journal is copied into memory
+        through a read-only connection and the copy is opened (`lfc report`, a journal pulled off the
+        vehicle, or one a running companion writes): the file is never written, a version-1 journal is
+        migrated in the copy only, a missing file is a StoreError, and every write method raises
+        StoreError."""
         self.path = Path(path)
-        self._shm_path = Path(str(self.path) + "-shm")
+        self.read_only = read_only
+        self._shm_path = None if read_only else Path(str(self.path) + "-shm")  # a copy maps no file
         self.abandoned = False  # see close()
+        self._frozen = False  # a read-only copy, once opened (its migration is written to the copy)
         self.lock = threading.RLock()  # the daemon's main and ground-station threads both write
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise StoreError(f"state file {self.path}: cannot create the folder {err.filename or self.path.parent} "
-                             f"({err.strerror or err})") from None
-        self._check_header()
-        try:
-            self.db = sqlite3.connect(str(self.path), timeout=10.0, isolation_level=None,
-                                      check_same_thread=False)
-        except sqlite3.Error as err:
-            raise StoreError(f"state file {self.path}: {err}") from None
+        if read_only:
+            self.db = self._copy_into_memory()
+        else:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise StoreError(f"state file {self.path}: cannot create the folder "
+                                 f"{err.filename or self.path.parent} ({err.strerror or err})") from None
+            self._check_header()
+            try:
+                self.db = sqlite3.connect(str(self.path), timeout=10.0, isolation_level=None,
+                                          check_same_thread=False)
+            except sqlite3.Error as err:
+                raise StoreError(f"state file {self.path}: {err}") from None
         try:
             version = self._check_ours()  # before anything is written: a file not ours is left as it is
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=FULL")
+            if not read_only:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=FULL")
             if version == 1:
                 self._migrate_from_1()
             else:
                 self.db.executescript(_SCHEMA)
                 if version is None:
                     self.db.execute("INSERT INTO schema_version(version) VALUES (?)", (SCHEMA_VERSION,))
+            if read_only:
+                self.db.execute("PRAGMA query_only=ON")
+                self._frozen = True
         except sqlite3.Error as err:
             self.db.close()
             raise StoreError(f"state file {self.path}: {err}") from None
         except StoreError:
             self.db.close()
             raise
+
+    def _copy_into_memory(self) -> sqlite3.Connection:
+        """An in-memory copy of the journal file, read through a read-only connection (SQLite's
+        backup, which also reads what the WAL holds); StoreError for a missing or foreign file."""
+        if not self.path.is_file():
+            raise StoreError(f"state file {self.path}: no journal there")
+        self._check_header()
+        try:
+            source = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=10.0)
+            try:
+                copy = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
+                source.backup(copy)
+            finally:
+                source.close()
+        except sqlite3.Error as err:
+            raise StoreError(f"state file {self.path}: {err}") from None
+        return copy
 
     def _check_header(self) -> None:
         """StoreError for a file that has bytes but is not SQLite's (SQLite takes a file shorter than its
@@ -277,6 +311,8 @@ class Store:
         synchronous=FULL) on exit and rolled back on any exception, after the shared-memory check
         (`_check_shm`): every write goes through here."""
         self._check_shm()
+        if self._frozen:
+            raise StoreError(f"state file {self.path} was opened read-only: nothing is written to it")
         with self.lock:
             self.db.execute("BEGIN IMMEDIATE")
             committed = False
@@ -290,7 +326,7 @@ class Store:
                         self.db.execute("ROLLBACK")
 
     def _shm_writable(self) -> bool:
-        return os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
+        return self._shm_path is None or os.access(self._shm_path, os.W_OK) or not os.path.lexists(self._shm_path)
 
     def _check_shm(self) -> None:
         """StoreError if the WAL's shared-memory file (PATH-shm) exists and can no longer be written

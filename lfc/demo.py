@@ -66,7 +66,7 @@ def flight_table(state_db: Path) -> tuple[str, dict]:
     """The per-flight table and the summary of a journal."""
     from companion.store import Store
 
-    store = Store(state_db)
+    store = Store(state_db, read_only=True)
     try:
         flights, counts = store.flights(), store.counts()
         presses = store.presses()

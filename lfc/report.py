@@ -51,7 +51,7 @@ def render(state_db: str | Path, out_dir: str | Path, scenario_name: str | None 
     from companion.scenario import load_scenario
     from companion.store import Store
 
-    store = Store(state_db)
+    store = Store(state_db, read_only=True)  # a copy: the journal is never written (a live one too)
     try:
         flights = store.flights()
         meta = store.meta()

@@ -176,6 +176,22 @@ def test_that_report_on_a_damaged_flight_row_exits_2_naming_the_flight(tmp_path,
     assert "Traceback" not in res.stderr
 
 
+def test_that_report_draws_a_version_1_journal_and_leaves_it_as_it_was(tmp_path):
+    # lfc report opened the journal for writing: it migrated a version-1 file (and created a missing one)
+    import sqlite3
+
+    db = _journal(tmp_path / "s.db")
+    con = sqlite3.connect(db)
+    con.execute("ALTER TABLE flights DROP COLUMN decided_wall")  # version 1's flights table
+    con.execute("UPDATE schema_version SET version = 1")
+    con.commit()
+    con.close()
+    before = db.read_bytes()
+    res = _lfc("report", str(db), "--out", str(tmp_path / "out"))
+    assert res.returncode == 0 and (tmp_path / "out" / "flight_01.png").is_file(), res.stderr
+    assert db.read_bytes() == before
+
+
 @pytest.mark.parametrize("timeout", ["-1", "0", "nan", "inf"])
 def test_that_a_demo_timeout_that_is_not_a_positive_number_of_seconds_exits_2(tmp_path, timeout):
     # --timeout -1 started the three processes, stopped them at once and exited 1

@@ -119,6 +119,44 @@ def test_that_a_damaged_version_1_journal_is_refused_before_it_is_migrated(tmp_p
     db.close()
 
 
+def test_that_a_read_only_copy_reads_a_live_journal_and_writes_nothing(tmp_path):
+    path = tmp_path / "s.db"
+    writer = Store(path)
+    for k in (1, 2):  # still in the WAL: the writer is open and has not checkpointed
+        writer.begin_flight(k, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    before = path.read_bytes()
+    copy = Store(path, read_only=True)
+    assert [f.k for f in copy.flights()] == [1, 2]
+    with pytest.raises(StoreError, match="opened read-only"):
+        copy.set_meta("scenario", "paper")
+    with pytest.raises(StoreError, match="opened read-only"):
+        copy.begin_flight(3, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    copy.close()
+    assert path.read_bytes() == before
+    writer.begin_flight(3, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    assert [f.k for f in writer.flights()] == [1, 2, 3]  # the copy took no lock that stops the writer
+    writer.close()
+    missing = tmp_path / "none" / "s.db"
+    with pytest.raises(StoreError, match="no journal there"):
+        Store(missing, read_only=True)
+    assert not missing.parent.exists()
+
+
+def test_that_a_version_1_journal_read_only_is_migrated_in_the_copy_and_left_as_it_was(tmp_path):
+    path = tmp_path / "v1.db"
+    db = sqlite3.connect(str(path))
+    db.executescript("PRAGMA journal_mode=WAL;" + _V1_SCHEMA)
+    db.close()
+    before = path.read_bytes()
+    copy = Store(path, read_only=True)
+    assert [(f.k, f.decided) for f in copy.flights()] == [(1, True)]
+    copy.close()
+    assert path.read_bytes() == before
+    db = sqlite3.connect(str(path))
+    assert db.execute("SELECT version FROM schema_version").fetchone()[0] == 1
+    db.close()
+
+
 def test_that_a_migration_killed_midway_leaves_version_1_and_migrates_on_the_next_start(tmp_path):
     # each statement used to commit on its own: a kill between them left a file no companion could open
     path = tmp_path / "v1.db"
