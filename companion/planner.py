@@ -351,10 +351,12 @@ class Planner:
 
     def _lower_objective(self, plan: PlanResult, other: PlanResult) -> bool:
         """Whether `plan` has the lower objective J + P of the two, P (the region and velocity penalty)
-        at the larger of their region weights: plans solved at different weights (penalty
-        continuation) are compared by one objective, and a plan that leaves the region for a lower J
-        does not win by leaving it."""
-        w = np.concatenate([np.full(3, max(plan.region_weight, other.region_weight)), self._penalty_w[3:]])
+        at the first region weight (settings.region_weight), the objective every solve starts on: a
+        plan that lowers J by leaving the region does not win by leaving it, and plans solved at
+        different weights (penalty continuation) are compared by one objective. (Not at the larger
+        weight: that would rank a plan converged within region_tol_m below one that stopped at
+        max_sqp_iterations in the continuation.)"""
+        w = np.concatenate([np.full(3, self.settings.region_weight), self._penalty_w[3:]])
 
         def objective(p: PlanResult) -> float:
             excess = self.region_excess(p.x[1:])
@@ -417,8 +419,7 @@ class Planner:
 
         If the warm-started SQP does not converge, a second solve from hover is tried
         (settings.cold_restart; not when the first was from hover), kept if it converged to a lower
-        objective (`_lower_objective`: J plus the penalty at the larger of the two plans' region
-        weights); if that has not converged either, a third from `fallback_u` (when set), kept if
+        objective (`_lower_objective`: J plus the penalty at the first region weight); if that has not converged either, a third from `fallback_u` (when set), kept if
         it converges or has the lower objective: many theta have several local optima (hovering at
         the start, stopping short), and a warm start can sit in the wrong basin."""
         t_start = time.perf_counter()
