@@ -254,24 +254,24 @@ T_FACTOR = 10.0  # growth of t between stages
 STAGE_DECREMENT = 1.0  # Newton decrement that ends an intermediate stage
 FINAL_DECREMENT = 1e-4  # ... and the last one
 ARMIJO = 0.25
+START_MOVE_RATIO = 0.05  # a warm start moves off a row whose slack is under this share of |E h_i|
 
 
 def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
     """A strictly feasible (d, vech E)."""
-    norms = np.linalg.norm(h, axis=1)
     if start is not None:
         d, shape = np.asarray(start.centre, float), np.asarray(start.shape, float)
-        # move the centre into the deepest point of the old ellipsoid w.r.t. violated rows
         slack = b - h @ d
-        if np.any(slack <= 0):
-            worst = int(np.argmin(slack / norms))
-            w = shape @ h[worst]
-            direction = -(shape @ w) / max(np.linalg.norm(w), 1e-300)
-            d = d + 0.9 * direction
+        scale = np.maximum(np.linalg.norm(h @ shape, axis=1), 1e-300)  # |E h_i|: the old ellipsoid's reach
+        worst = int(np.argmin(slack / scale))
+        if slack[worst] < START_MOVE_RATIO * scale[worst]:
+            # a new cut through (or near) the old centre, which the cutting plane makes: a start there
+            # would shrink E to nothing (slack 1e-16 -> gamma 1e-16, and the LP below), so move the
+            # centre 0.9 of the old ellipsoid's reach away from that cut
+            d = d - 0.9 * (shape @ (shape @ h[worst])) / scale[worst]
             slack = b - h @ d
         if np.all(slack > 0):
-            scale = np.linalg.norm(h @ shape, axis=1)
-            gamma = min(1.0, 0.5 * float(np.min(slack / np.maximum(scale, 1e-300))))
+            gamma = min(1.0, 0.5 * float(np.min(slack / scale)))
             if gamma > 1e-9 and _barrier_parts(h, b, d, gamma * shape) is not None:
                 return d, basis.vech(gamma * shape)
     centre, radius = chebyshev_centre(h, b)

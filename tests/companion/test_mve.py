@@ -64,6 +64,31 @@ def test_that_a_warm_start_gives_the_same_ellipsoid_as_a_cold_one():
     assert abs(warm.log_volume - cold.log_volume) < 1e-3
 
 
+@pytest.mark.parametrize("offset", [-1e-15, 0.0, 1e-15, 1e-3])
+def test_that_a_cut_through_the_last_centre_warm_starts_without_the_lp(monkeypatch, offset):
+    """The cutting plane's cut passes through the last centre (slack 0 to round-off, either sign):
+    the warm start moves off it instead of shrinking E to nothing and falling back to the
+    Chebyshev LP; the ellipsoid is the cold solve's (cvxpy checks that one above)."""
+    import companion.mve as mve_module
+
+    family = cost_family("7d")
+    h, b = _random_polytope(family, n_cuts=6, seed=3)
+    first = mve(h, b)
+    normal = np.random.default_rng(4).normal(size=family.dim)
+    normal /= np.linalg.norm(normal)
+    h_cut, b_cut = np.vstack([h, normal]), np.append(b, normal @ first.centre + offset)
+    cold = mve(h_cut, b_cut)
+
+    def no_lp(*args):
+        raise AssertionError("the warm start fell back to the Chebyshev LP")
+
+    monkeypatch.setattr(mve_module, "chebyshev_centre", no_lp)
+    warm = mve(h_cut, b_cut, start=first)
+    width = family.omega0_hi - family.omega0_lo
+    assert np.max(np.abs(warm.centre - cold.centre) / width) < 1e-6
+    assert abs(warm.log_volume - cold.log_volume) < 1e-6
+
+
 def test_that_the_box_ellipsoid_is_the_box_centre_with_half_widths():
     family = cost_family("7d")
     ell = mve(*_box(family))
