@@ -419,9 +419,11 @@ class Planner:
 
         If the warm-started SQP does not converge, a second solve from hover is tried
         (settings.cold_restart; not when the first was from hover), kept if it converged to a lower
-        objective (`_lower_objective`: J plus the penalty at the first region weight); if that has not converged either, a third from `fallback_u` (when set), kept if
-        it converges or has the lower objective: many theta have several local optima (hovering at
-        the start, stopping short), and a warm start can sit in the wrong basin."""
+        objective (`_lower_objective`: J plus the penalty at the first region weight); if that has
+        not converged either, a third from `fallback_u` (when set), kept if it converges or has the
+        lower objective: many theta have several local optima (hovering at the start, stopping
+        short), and a warm start can sit in the wrong basin. A plan whose cost is not finite gives
+        way to either restart."""
         t_start = time.perf_counter()
         theta = self.family.check_theta(theta)
         warm, from_hover = None, False
@@ -437,7 +439,7 @@ class Planner:
                 plan = cold
         if not plan.ok and self.fallback_u is not None:
             alt = self._sqp(theta, self.fallback_u)
-            if alt.ok or self._lower_objective(alt, plan):
+            if alt.ok or not math.isfinite(plan.cost) or self._lower_objective(alt, plan):
                 plan = alt
         plan = replace(plan, solve_ms=1e3 * (time.perf_counter() - t_start))
         if not (np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and math.isfinite(plan.cost)):

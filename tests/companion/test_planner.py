@@ -353,3 +353,18 @@ def test_that_a_restart_wins_by_the_objective_with_the_penalty_not_by_j_alone(mo
         planner.fallback_u = first.u  # no last plan: the first solve is from hover, then fallback_u
     plan = planner.solve(theta)
     np.testing.assert_array_equal(plan.x, lower.x if not outside else first.x)
+
+
+def test_that_a_fallback_plan_replaces_a_first_plan_that_is_not_finite(monkeypatch):
+    """From hover (no last plan) to a non-finite plan, then fallback_u to a finite one that has not
+    converged: the finite one is the plan (it used to lose a comparison with NaN, and with no last
+    plan to keep, solve raised PlannerError)."""
+    theta, first, _ = _unconverged_and_lower_cost_plans()
+    broken = replace(first, cost=float("nan"), x=np.full_like(first.x, np.nan))
+    plans = iter([broken, first])
+    monkeypatch.setattr(Planner, "_sqp", lambda self, *args: next(plans))
+    planner = Planner(SCENARIO, "4d")
+    planner.fallback_u = first.u
+    plan = planner.solve(theta)
+    np.testing.assert_array_equal(plan.u, first.u)
+    assert np.all(np.isfinite(plan.x)) and planner.last is plan
