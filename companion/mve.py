@@ -255,25 +255,39 @@ STAGE_DECREMENT = 1.0  # Newton decrement that ends an intermediate stage
 FINAL_DECREMENT = 1e-4  # ... and the last one
 ARMIJO = 0.25
 START_MOVE_RATIO = 0.05  # a warm start moves off a row whose slack is under this share of |E h_i|
+START_STEP = 0.9  # ... by at most this share of the old ellipsoid's reach,
+START_STEPS = 8  # halved up to this many times (the best of these, or no move)
+START_MOVES = 3  # moves off successive worst rows (a flight's 2-3 cuts are one solve)
 
 
 def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
     """A strictly feasible (d, vech E)."""
     if start is not None:
         d, shape = np.asarray(start.centre, float), np.asarray(start.shape, float)
-        slack = b - h @ d
         scale = np.maximum(np.linalg.norm(h @ shape, axis=1), 1e-300)  # |E h_i|: the old ellipsoid's reach
-        worst = int(np.argmin(slack / scale))
-        if slack[worst] < START_MOVE_RATIO * scale[worst]:
-            # a new cut through (or near) the old centre, which the cutting plane makes: a start there
-            # would shrink E to nothing (slack 1e-16 -> gamma 1e-16, and the LP below), so move the
-            # centre 0.9 of the old ellipsoid's reach away from that cut
-            d = d - 0.9 * (shape @ (shape @ h[worst])) / scale[worst]
-            slack = b - h @ d
-        if np.all(slack > 0):
-            gamma = min(1.0, 0.5 * float(np.min(slack / scale)))
-            if gamma > 1e-9 and _barrier_parts(h, b, d, gamma * shape) is not None:
-                return d, basis.vech(gamma * shape)
+        steps = np.append(START_STEP * 0.5 ** np.arange(START_STEPS), 0.0)
+        ratio = (b - h @ d) / scale
+        for _ in range(START_MOVES):
+            near = ratio < START_MOVE_RATIO
+            if not near.any():
+                break
+            # new cuts through (or near) the old centre, which the cutting plane makes: a start there
+            # would shrink E to nothing (slack 1e-16 -> gamma 1e-16, and the LP below). Move the centre
+            # away from the worst of them, or from all of them at once (two cuts through the centre
+            # facing apart), by the share of the old ellipsoid's reach (0.9, 0.45, ..., or not at all)
+            # that leaves the most room to every row
+            worst = int(np.argmin(ratio))
+            away = np.stack([h[worst] / scale[worst], (h[near] / scale[near, None]).sum(axis=0)]) @ shape
+            away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-300)  # unit in E's coordinates
+            centres = (d - steps[:, None, None] * (away @ shape)[None]).reshape(-1, len(d))
+            ratios = (b - centres @ h.T) / scale
+            best = int(np.argmax(ratios.min(axis=1)))
+            if not ratios[best].min() > ratio.min():
+                break  # no move helps
+            d, ratio = centres[best], ratios[best]
+        gamma = min(1.0, 0.5 * float(np.min(ratio)))
+        if gamma > 1e-9 and _barrier_parts(h, b, d, gamma * shape) is not None:
+            return d, basis.vech(gamma * shape)
     centre, radius = chebyshev_centre(h, b)
     if not radius > 1e-12:
         raise MVEError("the polytope is empty (or has no interior)")

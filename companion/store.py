@@ -22,8 +22,9 @@ or "interrupted") and stays so once its presses are decided (version 1 overwrote
 A file that has tables but is not a journal (another program's SQLite file, a table with other
 columns) is refused before anything is written to it, and left as it was. Readers that only look
 (`lfc report`, the demo's table) open `Store(path, read_only=True)`, an in-memory copy: the file is
-never written, not even to migrate it (SQLite may leave empty PATH-wal and PATH-shm beside it, as
-any WAL reader does).
+never written, not even to migrate it. SQLite may create PATH-wal (empty) and PATH-shm (its 32 KB
+index) beside a WAL journal to read it, as any WAL reader does, and leave them there; on storage
+it cannot write, a journal without WAL content is read as it stands (immutable).
 """
 from __future__ import annotations
 
@@ -159,6 +160,21 @@ def _arr(text):
     return arr if arr.ndim >= 1 else None  # 'null' or a bare number
 
 
+def _backup_into_memory(uri: str) -> sqlite3.Connection:
+    """An in-memory copy of the SQLite database at `uri` (SQLite's backup, which reads the WAL too)."""
+    source = sqlite3.connect(uri, uri=True, timeout=10.0)
+    copy = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
+    copied = False
+    try:
+        source.backup(copy)
+        copied = True
+        return copy
+    finally:
+        source.close()
+        if not copied:
+            copy.close()
+
+
 class Store:
     """The journal. Every write method commits before it returns."""
 
@@ -215,16 +231,21 @@ class Store:
         if not self.path.is_file():
             raise StoreError(f"state file {self.path}: no journal there")
         self._check_header()
+        uri = self.path.resolve().as_uri()
         try:
-            source = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=10.0)
             try:
-                copy = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
-                source.backup(copy)
-            finally:
-                source.close()
+                return _backup_into_memory(f"{uri}?mode=ro")
+            except sqlite3.OperationalError:
+                # read-only storage (a card mounted read-only, a folder the reader may not write): SQLite
+                # reads a WAL journal through PATH-shm, which it then cannot create. Without WAL content
+                # the file is the whole journal, and immutable=1 reads it as it stands (with WAL content
+                # it would read a journal without its last writes: refused)
+                wal = Path(str(self.path) + "-wal")
+                if wal.is_file() and wal.stat().st_size > 0:
+                    raise
+                return _backup_into_memory(f"{uri}?mode=ro&immutable=1")
         except sqlite3.Error as err:
-            raise StoreError(f"state file {self.path}: {err}") from None
-        return copy
+            raise StoreError(f"state file {self.path}: cannot be read ({err}; it is left as it is)") from None
 
     def _check_header(self) -> None:
         """StoreError for a file that has bytes but is not SQLite's (SQLite takes a file shorter than its

@@ -64,19 +64,36 @@ def test_that_a_warm_start_gives_the_same_ellipsoid_as_a_cold_one():
     assert abs(warm.log_volume - cold.log_volume) < 1e-3
 
 
-@pytest.mark.parametrize("offset", [-1e-15, 0.0, 1e-15, 1e-3])
-def test_that_a_cut_through_the_last_centre_warm_starts_without_the_lp(monkeypatch, offset):
-    """The cutting plane's cut passes through the last centre (slack 0 to round-off, either sign):
-    the warm start moves off it instead of shrinking E to nothing and falling back to the
-    Chebyshev LP; the ellipsoid is the cold solve's (cvxpy checks that one above)."""
+def _cut(normal, ellipsoid, offset_share):
+    """A cut with this normal at offset_share of the ellipsoid's reach |E n| beyond its centre."""
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    return normal, normal @ ellipsoid.centre + offset_share * np.linalg.norm(ellipsoid.shape @ normal)
+
+
+@pytest.mark.parametrize("case", ["-1e-15", "0", "1e-15", "1e-3", "two_through_the_centre", "two_facing_apart"])
+def test_that_cuts_through_the_last_centre_warm_start_without_the_lp(monkeypatch, case):
+    """The cutting plane's cuts pass through the last centre (slack 0 to round-off, either sign), a
+    flight's 2-3 in one solve: the warm start moves off them instead of shrinking E to nothing and
+    falling back to the Chebyshev LP (before, at slack +1e-15, and with two cuts whenever the move off
+    one crossed the other); the ellipsoid is the cold solve's (cvxpy checks that one above)."""
     import companion.mve as mve_module
 
     family = cost_family("7d")
     h, b = _random_polytope(family, n_cuts=6, seed=3)
     first = mve(h, b)
-    normal = np.random.default_rng(4).normal(size=family.dim)
-    normal /= np.linalg.norm(normal)
-    h_cut, b_cut = np.vstack([h, normal]), np.append(b, normal @ first.centre + offset)
+    rng = np.random.default_rng(4)
+    n1, n2 = rng.normal(size=family.dim), rng.normal(size=family.dim)
+    if case == "two_through_the_centre":
+        n2 = 0.3 * n2 / np.linalg.norm(n2) - n1 / np.linalg.norm(n1)
+        # at an obtuse angle in E's coordinates: moving off one crosses the other
+        assert (first.shape @ n1) @ (first.shape @ n2) < 0
+        cuts = [_cut(n1, first, 0.0), _cut(n2, first, 0.0)]
+    elif case == "two_facing_apart":
+        cuts = [_cut(n1, first, 0.01), _cut(-n1, first, 0.5)]  # a slab 0.51 of the reach wide
+    else:
+        cuts = [_cut(n1, first, float(case))]
+    h_cut = np.vstack([h] + [c[0] for c in cuts])
+    b_cut = np.append(b, [c[1] for c in cuts])
     cold = mve(h_cut, b_cut)
 
     def no_lp(*args):

@@ -368,3 +368,24 @@ def test_that_a_fallback_plan_replaces_a_first_plan_that_is_not_finite(monkeypat
     plan = planner.solve(theta)
     np.testing.assert_array_equal(plan.u, first.u)
     assert np.all(np.isfinite(plan.x)) and planner.last is plan
+
+
+def test_that_a_cold_plan_converged_within_the_tolerance_beats_a_continuation_that_stopped(monkeypatch):
+    """The case a restarted daemon met: the warm solve's continuation (w = 1e8) stopped at the iteration
+    limit inside the region, the cold solve converged at w = 1e4 2 cm above the ceiling (within
+    region_tol_m) with a J lower by more than the first weight's penalty on those 2 cm. The cold plan
+    is kept: restarts are compared at the first weight (at the larger one it lost, and the plan kept
+    was one that had not converged)."""
+    planner = Planner(SCENARIO, "4d")
+    theta, first, _ = _unconverged_and_lower_cost_plans()
+    stopped = replace(first, region_weight=planner.settings.region_weight_max, status="max_iterations")
+    x_near = first.x.copy()
+    x_near[1:, 2] = planner.region_hi_m[2] + 0.02
+    cold = replace(first, x=x_near, cost=first.cost - 1000.0, ok=True, status="converged")
+    excess_sq = float(np.sum(planner.region_excess(x_near[1:])[:, :3] ** 2))
+    assert planner.settings.region_weight * excess_sq < 1000.0 < planner.settings.region_weight_max * excess_sq
+    plans = iter([stopped, cold])
+    monkeypatch.setattr(Planner, "_sqp", lambda self, *args: next(plans))
+    planner.last = first
+    plan = planner.solve(theta)
+    assert plan.ok and np.array_equal(plan.x, x_near)

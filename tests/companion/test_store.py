@@ -1,7 +1,10 @@
 """The journal: resends counted once, verdicts and cuts in one transaction, undo, reopen."""
+import contextlib
+import shutil
 import sqlite3
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,22 +127,72 @@ def test_that_a_read_only_copy_reads_a_live_journal_and_writes_nothing(tmp_path)
     writer = Store(path)
     for k in (1, 2):  # still in the WAL: the writer is open and has not checkpointed
         writer.begin_flight(k, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
-    before = path.read_bytes()
+    wal = tmp_path / "s.db-wal"
+    before = path.read_bytes(), wal.read_bytes()
     copy = Store(path, read_only=True)
     assert [f.k for f in copy.flights()] == [1, 2]
     with pytest.raises(StoreError, match="opened read-only"):
         copy.set_meta("scenario", "paper")
     with pytest.raises(StoreError, match="opened read-only"):
         copy.begin_flight(3, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
-    copy.close()
-    assert path.read_bytes() == before
+    assert (path.read_bytes(), wal.read_bytes()) == before  # a write would have gone to the WAL
     writer.begin_flight(3, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
-    assert [f.k for f in writer.flights()] == [1, 2, 3]  # the copy took no lock that stops the writer
+    assert [f.k for f in writer.flights()] == [1, 2, 3]  # the open copy holds no lock that stops the writer
+    assert [f.k for f in copy.flights()] == [1, 2]  # a copy: as the journal was when it was opened
+    copy.close()
     writer.close()
     missing = tmp_path / "none" / "s.db"
     with pytest.raises(StoreError, match="no journal there"):
         Store(missing, read_only=True)
     assert not missing.parent.exists()
+
+
+@contextlib.contextmanager
+def _read_only_mount(source: Path, target: Path):
+    """`source` bind-mounted read-only at `target` (storage the reader cannot write: a card mounted
+    read-only); the test is skipped where this machine does not let it mount."""
+    target.mkdir()
+    if subprocess.run(["mount", "--bind", str(source), str(target)], capture_output=True).returncode != 0:
+        pytest.skip("cannot bind-mount here (needs root)")
+    try:
+        if subprocess.run(["mount", "-o", "remount,ro,bind", str(target)], capture_output=True).returncode != 0:
+            pytest.skip("cannot remount read-only here")
+        yield target
+    finally:
+        subprocess.run(["umount", "--lazy", str(target)], capture_output=True, check=True)
+
+
+def test_that_a_journal_on_read_only_storage_is_read_as_it_stands(tmp_path):
+    # SQLite reads a WAL journal through PATH-shm, which it cannot create on read-only storage
+    # ("unable to open database file"); a journal without WAL content is the file alone
+    (tmp_path / "card").mkdir()
+    s = Store(tmp_path / "card" / "s.db")
+    s.begin_flight(1, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    s.close()
+    with _read_only_mount(tmp_path / "card", tmp_path / "mnt") as mnt:
+        con = sqlite3.connect(f"file:{mnt / 's.db'}?mode=ro", uri=True)
+        try:
+            with pytest.raises(sqlite3.OperationalError):
+                con.execute("SELECT * FROM flights").fetchall()
+        finally:
+            con.close()
+        copy = Store(mnt / "s.db", read_only=True)
+        assert [f.k for f in copy.flights()] == [1]
+        copy.close()
+        assert sorted(p.name for p in mnt.iterdir()) == ["s.db"]
+
+
+def test_that_a_journal_with_wal_content_on_read_only_storage_is_refused_not_read_stale(tmp_path):
+    live = Store(tmp_path / "s.db")
+    for k in (1, 2):  # flight 2 only in the WAL
+        live.begin_flight(k, [0, 0, 0, 0.25], 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+    (tmp_path / "card").mkdir()
+    for name in ("s.db", "s.db-wal"):  # pulled off the vehicle mid-session, without the -shm
+        shutil.copyfile(tmp_path / name, tmp_path / "card" / name)
+    live.close()
+    with _read_only_mount(tmp_path / "card", tmp_path / "mnt") as mnt:
+        with pytest.raises(StoreError, match=f"state file {mnt / 's.db'}: cannot be read"):
+            Store(mnt / "s.db", read_only=True)
 
 
 def test_that_a_version_1_journal_read_only_is_migrated_in_the_copy_and_left_as_it_was(tmp_path):
