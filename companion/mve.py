@@ -281,8 +281,9 @@ def _strict_start(h, b, start, basis) -> tuple[np.ndarray, np.ndarray]:
             away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-300)  # unit in E's coordinates
             centres = (d - steps[:, None, None] * (away @ shape)[None]).reshape(-1, len(d))
             ratios = (b - centres @ h.T) / scale
-            best = int(np.argmax(ratios.min(axis=1)))
-            if not ratios[best].min() > ratio.min():
+            least = ratios.min(axis=1)
+            best = int(np.argmax(least))
+            if not least[best] > ratio.min():
                 break  # no move helps
             d, ratio = centres[best], ratios[best]
         gamma = min(1.0, 0.5 * float(np.min(ratio)))

@@ -25,7 +25,7 @@ start, which lies on the region's face); with the penalty, `hyperplane` differen
 exactly the objective planned for (with the weight the plan was solved at). Plans of the learning
 loop stay within 1 cm of the region; one that ends more than 5 cm outside (theta at Omega_0's
 faces pressing into a wall) is solved on with w raised from 1e4 to 1e8 (penalty continuation,
-`PlannerSettings.region_tol_m`), which brings it within 1 cm.
+`PlannerSettings.region_tol_m`), which brings it within those 5 cm.
 P is the exact Hessian of the cost (J is quadratic in x and u);
 negative curvature from theta_i < 0 (a concave stage cost) is replaced by its absolute
 value (a convex model of a non-convex problem, kept sound by the line search and the
@@ -327,14 +327,23 @@ class Planner:
         """How far inside a wall P is curved too: REGION_BAND_M in the continuation's passes, else 0."""
         return REGION_BAND_M if self._penalty_w[0] > self.settings.region_weight else 0.0
 
+    def _penalty_weights(self, region_weight: float | None = None) -> np.ndarray:
+        """The penalty's w per column of `region_excess`, with the region's w = `region_weight`
+        (default: the weight now planned with) and the velocity weight."""
+        if region_weight is None:
+            return self._penalty_w
+        return np.concatenate([np.full(3, region_weight), self._penalty_w[3:]])
+
+    def _penalty(self, x: np.ndarray, region_weight: float | None = None) -> float:
+        """The region and velocity penalty P on x_1..x_{T+1} of states x (T+2, 13), at `region_weight`."""
+        excess = self.region_excess(x[1:])
+        return float((self._penalty_weights(region_weight) * excess * excess).sum())
+
     def region_penalty_grad(self, x: np.ndarray, region_weight: float | None = None) -> np.ndarray:
         """d P / d x of the region and velocity penalty for states (N, 13) (zero outside the r, v rows),
         with the region's w = `region_weight` (default: the weight now planned with)."""
         g = np.zeros_like(x)
-        w = self._penalty_w
-        if region_weight is not None:
-            w = np.concatenate([np.full(3, region_weight), w[3:]])
-        excess = 2.0 * w * self.region_excess(x)
+        excess = 2.0 * self._penalty_weights(region_weight) * self.region_excess(x)
         g[:, IDX_R], g[:, IDX_V] = excess[:, :3], excess[:, 3:]
         return g
 
@@ -346,8 +355,7 @@ class Planner:
 
     def _merit(self, theta, x, u) -> float:
         """The planner's objective: J (eq. 8) plus the region penalty P on x_1..x_{T+1}."""
-        excess = self.region_excess(x[1:])
-        return self.cost(theta, x, u) + float((self._penalty_w * excess * excess).sum())
+        return self.cost(theta, x, u) + self._penalty(x)
 
     def _lower_objective(self, plan: PlanResult, other: PlanResult) -> bool:
         """Whether `plan` has the lower objective J + P of the two, P (the region and velocity penalty)
@@ -356,13 +364,8 @@ class Planner:
         different weights (penalty continuation) are compared by one objective. (Not at the larger
         weight: that would rank a plan converged within region_tol_m below one that stopped at
         max_sqp_iterations in the continuation.)"""
-        w = np.concatenate([np.full(3, self.settings.region_weight), self._penalty_w[3:]])
-
-        def objective(p: PlanResult) -> float:
-            excess = self.region_excess(p.x[1:])
-            return p.cost + float((w * excess * excess).sum())
-
-        return objective(plan) < objective(other)
+        w = self.settings.region_weight
+        return plan.cost + self._penalty(plan.x, w) < other.cost + self._penalty(other.x, w)
 
     def _feedback_gains(self, theta, a_mats, b_mats) -> np.ndarray:
         """LQR gains K_t of the QP's model (Riccati recursion, inequality constraints ignored).

@@ -185,7 +185,6 @@ class Store:
         migrated in the copy only, a missing file is a StoreError, and every write method raises
         StoreError."""
         self.path = Path(path)
-        self.read_only = read_only
         self._shm_path = None if read_only else Path(str(self.path) + "-shm")  # a copy maps no file
         self.abandoned = False  # see close()
         self._frozen = False  # a read-only copy, once opened (its migration is written to the copy)
