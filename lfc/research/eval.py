@@ -97,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learners", default="cutting-plane,robust", help="--robustness: comma-separated learners")
     p.add_argument("--costs", default="4d,7d", help="--robustness: comma-separated cost families")
     p.add_argument("--slips", default="0,0.1,0.2,0.3", help="--robustness: comma-separated slip rates")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="--robustness: run the sessions on the Dask distributed scheduler at ADDRESS "
+                        "(tcp://host:port) instead of --workers local processes")
     return p
 
 
@@ -329,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.robustness:
         return _robustness(args)
+    if args.cluster:
+        raise SystemExit("lfc eval: error: --cluster goes with --robustness (the report grid runs on local workers)")
     default = QUICK_MAX_FLIGHTS if args.quick else None
     max_flights = {"4d": args.max_flights_4d or default or MAX_FLIGHTS["4d"],
                    "7d": args.max_flights_7d or default or MAX_FLIGHTS["7d"]}
@@ -347,17 +352,48 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _robustness_grid(args) -> tuple[tuple, tuple, tuple, tuple]:
+    """(teachers, learners, costs, slips) of --robustness, each checked: SystemExit(2) with the
+    choices on anything unknown."""
+    from companion.core.cost import FAMILIES
+    from companion.core.robust import LEARNERS
+    from lfc.research import eval_robustness as er
+
+    rows = er.SIM_TEACHERS + ("eq6-flip-0", "eq6-flip-0.1", "eq6-flip-0.2", "eq6-planted")
+
+    def listed(text: str, allowed, what: str) -> tuple:
+        items = tuple(x.strip() for x in text.split(",") if x.strip())
+        bad = [x for x in items if x not in allowed]
+        if not items or bad:
+            raise SystemExit(f"lfc eval: error: --{what}: {', '.join(bad) or 'empty'} not one of "
+                             f"{', '.join(allowed)}")
+        return items
+
+    teachers = listed(args.teachers, rows, "teachers") if args.teachers else rows
+    learners = listed(args.learners, LEARNERS, "learners")
+    costs = listed(args.costs, tuple(FAMILIES), "costs")
+    try:
+        slips = tuple(float(x) for x in args.slips.split(","))
+    except ValueError:
+        slips = (math.nan,)
+    if not slips or not all(0.0 <= x <= 1.0 for x in slips):
+        raise SystemExit(f"lfc eval: error: --slips: {args.slips!r} is not a comma-separated list of rates in [0, 1]")
+    return teachers, learners, costs, slips
+
+
 def _robustness(args) -> int:
     """`lfc eval --robustness` (lfc/eval_robustness.py); seeds default to 40 from --seed-base."""
     from lfc.research import eval_robustness as er
 
     n = args.seeds if "--seeds" in sys.argv or args.seeds != 20 else 40
-    teachers = tuple(args.teachers.split(",")) if args.teachers else er.SIM_TEACHERS + (
-        "eq6-flip-0", "eq6-flip-0.1", "eq6-flip-0.2", "eq6-planted")
+    teachers, learners, costs, slips = _robustness_grid(args)
     out = args.out if args.out != Path("out") / "eval" else Path("out") / "robustness"
-    summary = er.evaluate(range(args.seed_base, args.seed_base + n), args.workers, out, teachers,
-                          tuple(args.learners.split(",")), tuple(args.costs.split(",")),
-                          tuple(float(s) for s in args.slips.split(",")))
+    try:
+        summary = er.evaluate(range(args.seed_base, args.seed_base + n), args.workers, out, teachers,
+                              learners, costs, slips, cluster=args.cluster)
+    except er.ClusterError as err:
+        print(f"lfc eval: error: {err}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(summary))
     else:

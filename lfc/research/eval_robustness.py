@@ -1,7 +1,7 @@
 """`lfc eval --robustness`: the learners against the operator population (lfc/operators/).
 
-    lfc eval --robustness [--seeds N] [--seed-base B] [--workers N] [--teachers a,b] [--learners a,b]
-                          [--costs 4d,7d] [--slips 0,0.1,0.2,0.3] [--out DIR] [--json]
+    lfc eval --robustness [--seeds N] [--seed-base B] [--workers N | --cluster ADDRESS] [--teachers a,b]
+                          [--learners a,b] [--costs 4d,7d] [--slips 0,0.1,0.2,0.3] [--out DIR] [--json]
 
 Grid: operator x slip rate x learner x cost, seeds B..B+N-1 (default 100..139: the judging
 seeds, never used to choose anything), 20 flights, filter on. The eq. 6 rows are
@@ -12,6 +12,14 @@ Each cell: learnt/n and the median flights (a failure counts as the flight limit
 DIR/robustness.jsonl (one line per session), DIR/robustness.md (table) and DIR/robustness.png;
 with --json the last stdout line is {"robustness": [{"teacher", "slip_rate", "learner", "cost",
 "n", "learnt", "median_flights"}, ...]}.
+
+Sessions are independent and stateless, so they run anywhere that can import lfc: local worker
+processes by default, or with --cluster ADDRESS the workers of a running Dask distributed
+scheduler (`dask scheduler`, then `dask worker ADDRESS` on each machine). Dask rather than Ray:
+its client is a concurrent.futures Executor, so both paths share one loop; it is a pure-Python
+wheel; and it starts on SSH hosts, Kubernetes or an HPC batch queue (dask-jobqueue), where a
+researcher's cores are. Results come back in the grid's order either way, so a sweep's
+robustness.jsonl is the same file on either.
 """
 from __future__ import annotations
 
@@ -84,17 +92,24 @@ def cells(results: list[dict]) -> list[dict]:
 
 
 def planted_recovery(results: list[dict]) -> list[dict]:
-    """Per learner and cost: planted sessions that learnt within 3 flights of the clean eq6 session."""
-    clean = {(r["task"]["learner"], r["task"]["cost"]): r for r in results
-             if r["row"] == "eq6-flip-0" and r["task"]["seed"] == min(x["task"]["seed"] for x in results)}
+    """Per learner and cost: planted sessions that learnt within 3 flights of the same seed's clean
+    eq6 session (a clean session that failed counts as the flight limit)."""
+    clean = {(r["task"]["learner"], r["task"]["cost"], r["task"]["seed"]): r for r in results
+             if r["row"] == "eq6-flip-0"}
     out = []
-    for (learner, cost), c in clean.items():
-        base = c["flights"] if c["success"] else MAX_FLIGHTS
+    for learner, cost in sorted({(r["task"]["learner"], r["task"]["cost"]) for r in results}):
         rs = [r for r in results if r["row"] == "eq6-planted" and r["task"]["learner"] == learner
-              and r["task"]["cost"] == cost]
-        if rs:
-            out.append({"learner": learner, "cost": cost, "n": len(rs), "clean_flights": base,
-                        "recovered_within_3": sum(r["success"] and r["flights"] <= base + 3 for r in rs)})
+              and r["task"]["cost"] == cost and (learner, cost, r["task"]["seed"]) in clean]
+        if not rs:
+            continue
+        extra = []
+        for r in rs:
+            c = clean[(learner, cost, r["task"]["seed"])]
+            base = c["flights"] if c["success"] else MAX_FLIGHTS
+            extra.append((r["flights"] if r["success"] else MAX_FLIGHTS + 1) - base)
+        out.append({"learner": learner, "cost": cost, "n": len(rs),
+                    "recovered_within_3": sum(r["success"] and e <= 3 for r, e in zip(rs, extra)),
+                    "median_extra_flights": float(statistics.median(extra))})
     return out
 
 
@@ -136,26 +151,49 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def evaluate(seeds, workers: int, out: Path, teachers, learners, costs, slips) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
+class ClusterError(RuntimeError):
+    """The --cluster scheduler cannot be reached or used."""
+
+
+def cluster_executor(address: str, timeout_s: float = 10.0):
+    """(client, executor) of the Dask distributed scheduler at `address` (tcp://host:port)."""
+    try:
+        from distributed import Client
+    except ImportError as err:
+        raise ClusterError(f"--cluster needs Dask distributed (pip install 'lfc[cluster]'): {err}") from err
+    try:
+        client = Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise ClusterError(f"--cluster {address}: no Dask scheduler answered ({err})") from err
+    return client, client.get_executor(pure=False)
+
+
+def evaluate(seeds, workers: int, out: Path, teachers, learners, costs, slips, cluster: str | None = None) -> dict:
     tasks = grid(seeds, teachers, learners, costs, slips)
+    client = None
+    if cluster:
+        client, pool = cluster_executor(cluster)
+    elif workers > 1:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+    else:
+        pool = None
+    out.mkdir(parents=True, exist_ok=True)
     results = []
-    with open(out / "robustness.jsonl", "w") as fh:
-        if workers == 1:
-            it = map(run_task, tasks)
-            pool = None
-        else:
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
-            it = pool.map(run_task, tasks)
-        for r in it:
-            results.append(r)
-            fh.write(json.dumps(r) + "\n")
-            fh.flush()
+    try:
+        with open(out / "robustness.jsonl", "w") as fh:
+            for r in (pool.map(run_task, tasks) if pool is not None else map(run_task, tasks)):
+                results.append(r)
+                fh.write(json.dumps(r) + "\n")
+                fh.flush()
+    finally:
         if pool is not None:
             pool.shutdown()
+        if client is not None:
+            client.close()
     rows = cells(results)
     summary = {"robustness": rows, "planted_recovery": planted_recovery(results),
-               "seeds": [min(seeds), max(seeds)], "max_flights": MAX_FLIGHTS}
+               "seeds": [min(seeds), max(seeds)], "max_flights": MAX_FLIGHTS,
+               "engine": f"dask {cluster}" if cluster else f"{workers} local processes"}
     (out / "robustness.md").write_text(table(rows) + "\n")
     try:
         plot(rows, out / "robustness.png")
