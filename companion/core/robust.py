@@ -56,9 +56,12 @@ LAPSE = 0.05  # base probability that a trusted correction's half-space is wrong
 MAX_LAPSE = 0.5  # a cut never counts against its own side
 N_PARTICLES = 2000
 MOVE_SWEEPS = 12  # Metropolis sweeps per flight update
+SCALE_FLOOR = 0.01  # the scale-free prior's floor: |theta_i| below it counts as zero (theta units)
+ROBUST_LAPSE, ROBUST_PARTICLES, ROBUST_SWEEPS = 0.1, 1000, 8  # `robust` (make_learner)
 SOFT_DELTA = 0.05  # design a: margin (unit coordinates) where a fully trusted cut's barrier turns linear
 
-LEARNERS = ("cutting-plane", "robust", "particles", "soft-centre", "evidence", "override")
+LEARNERS = ("cutting-plane", "robust", "override", "consensus", "particles", "soft-centre", "evidence")
+DEFAULT_LEARNER = "robust"  # the design that won on the population (docs/decisions.md, "The robust learner")
 
 
 def lapse(trust: float, base: float = LAPSE) -> float:
@@ -164,23 +167,58 @@ class _RobustBase:
 
 
 class ParticleLearner(_RobustBase):
-    """Design b: posterior mean of theta under lapse likelihoods, by sequential Monte Carlo."""
+    """Design b: posterior mean (or coordinate-wise median) of theta under lapse likelihoods, by
+    sequential Monte Carlo.
+
+    The prior is uniform on Omega_0, or with prior="scale-free" uniform in log|theta_i| for each
+    weight whose box is symmetric about 0 (its sign and its scale unknown: density proportional
+    to 1 / (|theta_i| + SCALE_FLOOR), the scale-invariant prior of a scale parameter, Jeffreys
+    1946) and uniform for the others (one-sided boxes: the quadratic and effort weights). A box
+    of +-8 says "some weight up to 8"; a uniform prior on it also says |theta_i| > 0.08 with
+    probability 0.99, which no one meant: the 4-D task's success set lies at |theta_3| ~ 0.03.
+    Under the scale-free prior a cut's half-space is weighed by the orders of magnitude it keeps,
+    so the query point (the median) bisects log|theta_i| and a small theta* is reached in a few
+    flights instead of the ten halvings of a 16-wide box."""
 
     def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE,
-                 n_particles: int = N_PARTICLES, move_sweeps: int = MOVE_SWEEPS, estimator: str = "mean"):
+                 n_particles: int = N_PARTICLES, move_sweeps: int = MOVE_SWEEPS, estimator: str = "mean",
+                 prior: str = "uniform", scale_floor: float = SCALE_FLOOR):
         super().__init__(family, max_effort_cosine, base_lapse)
+        if prior not in ("uniform", "scale-free") or estimator not in ("mean", "median"):
+            raise ValueError(f"prior {prior!r} / estimator {estimator!r}: expected uniform|scale-free, mean|median")
         self.estimator = estimator
+        self.prior = prior
         self.n_particles = int(n_particles) // 2 * 2
         self.move_sweeps = int(move_sweeps)
+        lo, hi = np.asarray(family.omega0_lo, float), np.asarray(family.omega0_hi, float)
+        self._sym = (prior == "scale-free") & np.isclose(lo, -hi) & (hi > 0)  # sign-unknown weights
+        self._zero_z = -self._lo / self._span  # z of theta = 0
+        self._floor_z = float(scale_floor) / float(self._span[0])  # one scale for every axis
+        self._hi_theta = hi
+        self._floor = float(scale_floor)
         self.reset()
 
     def reset(self) -> None:
         self._truncate(0)
         rng = np.random.default_rng(0)
-        half = rng.random((self.n_particles // 2, self.family.dim))
-        half = half * self._zhi
-        self._z = np.vstack([half, self._zhi - half])  # antithetic: the prior's mean is Omega_0's centre
+        if not self._sym.any():
+            half = rng.random((self.n_particles // 2, self.family.dim))
+            half = half * self._zhi
+            self._z = np.vstack([half, self._zhi - half])  # antithetic: the prior's mean is Omega_0's centre
+        else:  # inverse CDF of the scale-free density on [-hi, hi], each sign with probability 1/2
+            u = rng.random((self.n_particles, self.family.dim))
+            a = self._floor
+            sign = np.where(rng.random((self.n_particles, self.family.dim)) < 0.5, -1.0, 1.0)
+            theta = np.where(self._sym, sign * a * ((1.0 + self._hi_theta / a) ** u - 1.0),
+                             self._lo + self._span * u * self._zhi)
+            self._z = (theta - self._lo) / self._span
         self._states: dict[int, np.ndarray] = {0: self._z}
+
+    def _log_prior(self, z: np.ndarray) -> np.ndarray | float:
+        if not self._sym.any():
+            return 0.0
+        d = np.abs(z[:, self._sym] - self._zero_z[self._sym]) + self._floor_z
+        return -np.log(d).sum(axis=1)
 
     def _centre_z(self) -> np.ndarray:
         if not self.cuts:
@@ -217,7 +255,7 @@ class ParticleLearner(_RobustBase):
         positions = (rng.random() + np.arange(n)) / n  # systematic resampling
         idx = np.minimum(np.searchsorted(np.cumsum(w), positions), n - 1)
         z = z[idx]
-        lp = self._log_post(z)
+        lp = self._log_post(z) + self._log_prior(z)
         r = self.family.dim
         for sweep in range(self.move_sweeps):
             cov = np.cov(z.T) + 1e-10 * np.eye(r)
@@ -225,7 +263,8 @@ class ParticleLearner(_RobustBase):
             scale = (2.38 / math.sqrt(r)) * (1.0 if sweep % 2 == 0 else 0.3)
             prop = z + scale * rng.standard_normal((n, r)) @ chol.T
             ok = np.all((prop >= 0.0) & (prop <= self._zhi), axis=1)
-            lp_prop = np.where(ok, self._log_post(np.clip(prop, 0.0, self._zhi)), -np.inf)
+            inside = np.clip(prop, 0.0, self._zhi)
+            lp_prop = np.where(ok, self._log_post(inside) + self._log_prior(inside), -np.inf)
             accept = np.log(rng.random(n)) < lp_prop - lp
             z = np.where(accept[:, None], prop, z)
             lp = np.where(accept, lp_prop, lp)
@@ -405,10 +444,19 @@ class SoftCentreLearner(_RobustBase):
 
 
 def make_learner(name: str, family: CostFamily):
-    """The learner `name` of LEARNERS ("robust" is the particle posterior)."""
+    """The learner `name` of LEARNERS.
+
+    "robust", the design that won on the operator population, is the particle posterior with the
+    scale-free prior, lapse ROBUST_LAPSE and its coordinate-wise median as theta_k. "override" (the
+    cutting plane with the same-flight override, companion/core/robust_evidence.py), "consensus"
+    (the maximum-volume ellipsoid on the cuts a particle posterior believes), "particles" (uniform
+    prior, mean), "soft-centre" and "evidence" are the other designs measured, kept for research."""
     if name == "cutting-plane":
         return Learner(family)
     if name == "robust":
+        return ParticleLearner(family, base_lapse=ROBUST_LAPSE, n_particles=ROBUST_PARTICLES,
+                               move_sweeps=ROBUST_SWEEPS, estimator="median", prior="scale-free")
+    if name == "consensus":
         return ConsensusLearner(family)
     if name == "particles":
         return ParticleLearner(family)
@@ -417,7 +465,7 @@ def make_learner(name: str, family: CostFamily):
     if name in ("evidence", "override"):
         from companion.core.robust_evidence import EvidenceLearner
 
-        if name == "override":  # the cutting plane with only the same-flight override
+        if name == "override":
             return EvidenceLearner(family, push_limit=None)
         return EvidenceLearner(family)
     raise ValueError(f"unknown learner {name!r}; choose from {', '.join(LEARNERS)}")

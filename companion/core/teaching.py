@@ -16,7 +16,7 @@ from companion.core.hyperplane import Hyperplane, UninformativeCorrection, corre
 from companion.core.keys import Key
 from companion.core.learner import CutOutcome
 from companion.core.planner import PlanResult, Planner
-from companion.core.robust import make_learner, with_trust
+from companion.core.robust import DEFAULT_LEARNER, make_learner, with_trust
 from companion.core.scenario import GateCheck, Scenario
 
 
@@ -47,7 +47,7 @@ class TeachingSession:
     """Planner + learner for one scenario and cost family."""
 
     def __init__(self, scenario: Scenario, cost: str = "4d", *, combine_cuts: bool = False,
-                 cut_through_theta: bool = True, learner: str = "cutting-plane"):
+                 cut_through_theta: bool = True, learner: str = DEFAULT_LEARNER):
         self.scenario = scenario
         self.family = cost_family(cost)
         self.planner = Planner(scenario, self.family)

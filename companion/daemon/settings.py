@@ -8,7 +8,7 @@ import argparse
 import math
 from dataclasses import dataclass
 
-from companion.core.robust import LEARNERS
+from companion.core.robust import DEFAULT_LEARNER, LEARNERS
 from companion.daemon import protocol as pr
 from companion.daemon.time_scale import MAX_DRAG_FF_PER_S, SETPOINT_PREVIEW_S
 
@@ -29,7 +29,7 @@ class DaemonSettings:
     state_path: str = "lfc-state.db"
     scenario: str = "paper"
     cost: str = "4d"
-    learner: str = "cutting-plane"
+    learner: str = DEFAULT_LEARNER
     filter: str = "on"
     filter_model: str | None = None
     signing_key_path: str | None = None

@@ -102,7 +102,7 @@ def run(parts=PARTS, iterations: int = 12, repeats: int = 1) -> dict:
                                       / result["7d"]["iteration_ms"]["median"], 4)
         # the robust learners' update alone (companion/robust.py), re-plan excluded
         result["learner_update_ms"] = {name: {cost: bench_core(cost, iterations, repeats, name)["mve_ms"]
-                                              for cost in ("4d", "7d")} for name in ("robust", "particles")}
+                                              for cost in ("4d", "7d")} for name in ("robust", "consensus")}
     if "filter" in parts:
         from companion import filter as correction_filter
 

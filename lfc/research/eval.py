@@ -88,8 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"reduced grid: slip rates {QUICK_SLIP_RATES}, {QUICK_MAX_FLIGHTS} flights, "
                         f"{QUICK_BENCH_ITERATIONS} bench iterations (for tests)")
     p.add_argument("--json", action="store_true", help="print one JSON summary line last")
-    from companion.core.robust import LEARNERS
-    p.add_argument("--learner", choices=LEARNERS, default="cutting-plane", help="the learner of every session")
+    from companion.core.robust import DEFAULT_LEARNER, LEARNERS
+    p.add_argument("--learner", choices=LEARNERS, default=DEFAULT_LEARNER, help=f"the learner of every session (default {DEFAULT_LEARNER})")
     p.add_argument("--robustness", action="store_true",
                    help="operator x slip x learner x cost sweep instead (lfc/eval_robustness.py)")
     p.add_argument("--seed-base", type=int, default=100, help="--robustness: first seed (default 100)")

@@ -1,7 +1,7 @@
 """`lfc learn`: the offline teaching loop with the simulated operator (no MAVLink).
 
     lfc learn --scenario paper --cost {4d,7d} --teacher NAME [--theta-star W,W,...] [--eq6-flip P]
-              [--learner {cutting-plane,robust,soft-centre}] [--slip-rate P] [--filter {on,off}]
+              [--learner L] [--slip-rate P] [--filter {on,off}]
               [--seed N] [--max-flights K] [--combine-cuts] [--json]
     lfc learn --list-teachers
 
@@ -33,12 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="paper", help="scenario name (companion/scenarios/NAME.toml) or path")
     p.add_argument("--cost", choices=("4d", "7d"), default="4d")
     from lfc.research.operators import TEACHERS
-    from companion.core.robust import LEARNERS
+    from companion.core.robust import DEFAULT_LEARNER, LEARNERS
 
     p.add_argument("--teacher", choices=tuple(TEACHERS), default="sim", help="simulated operator (--list-teachers)")
     p.add_argument("--list-teachers", action="store_true", help="list the operator population and exit")
-    p.add_argument("--learner", choices=LEARNERS, default="cutting-plane",
-                   help="cutting-plane (the paper's hard cuts), robust (particle posterior), soft-centre")
+    p.add_argument("--learner", choices=LEARNERS, default=DEFAULT_LEARNER,
+                   help="robust (default: the cutting plane with the same-flight override), cutting-plane (the "
+                        "paper's hard cuts), or a research design (companion/core/robust.py)")
     p.add_argument("--eq6-flip", type=probability, default=None, metavar="P",
                    help="the eq6 teacher turns each correction into the opposite key with probability P")
     p.add_argument("--theta-star", type=_weights, default=None, metavar="W,W,...",
@@ -79,7 +80,7 @@ def _eq6_presses(text: str) -> int:
 
 def run(scenario: str = "paper", cost: str = "4d", slip_rate: float = 0.2, filter_on: bool = True,
         seed: int = 0, max_flights: int = 20, combine_cuts: bool = False, filter_model: str | None = None,
-        teacher: str = "sim", theta_star=None, eq6_presses: int = 1, learner: str = "cutting-plane",
+        teacher: str = "sim", theta_star=None, eq6_presses: int = 1, learner: str = "robust",
         eq6_flip: float = 0.0):
     """Run one offline session; returns (summary dict, flight records)."""
     from companion.filter import DEFAULT_MODEL_PATH, CorrectionFilter, PassThroughFilter

@@ -190,8 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slip-rate", type=float, default=0.2)
     p.add_argument("--max-flights", type=int, default=20)
     p.add_argument("--filter", choices=("on", "off"), default="on")
-    from companion.core.robust import LEARNERS
-    p.add_argument("--learner", choices=LEARNERS, default="cutting-plane", help="the companion's learner")
+    from companion.core.robust import DEFAULT_LEARNER, LEARNERS
+    p.add_argument("--learner", choices=LEARNERS, default=DEFAULT_LEARNER,
+                   help=f"the companion's learner (default {DEFAULT_LEARNER})")
     p.add_argument("--drag-ff", type=float, default=SIM_DRAG_FF_PER_S, metavar="K",
                    help=f"the companion's --drag-ff (default {SIM_DRAG_FF_PER_S:g}: the simulated airframe's)")
     p.add_argument("--setpoint-preview", type=float, default=SIM_SETPOINT_PREVIEW_S, metavar="S",

@@ -8,7 +8,11 @@ from companion.core.hyperplane import Hyperplane
 from companion.core.learner import Learner
 from companion.core.robust import ConsensusLearner, ParticleLearner, SoftCentreLearner, lapse, make_learner
 
-DESIGNS = (ParticleLearner, ConsensusLearner, SoftCentreLearner)
+def _robust(fam):
+    return make_learner("robust", fam)
+
+
+DESIGNS = (ParticleLearner, ConsensusLearner, SoftCentreLearner, _robust)
 
 
 def _central_cut(theta_k, theta_star, rng, flip=False, trust=1.0):
@@ -85,3 +89,48 @@ def test_single_flipped_first_cut_survived_where_the_cutting_plane_fails():
     soft = _teach(ParticleLearner(fam), star, 25, flips={0})
     assert np.linalg.norm(hard[:3] - star[:3]) > 1.0  # the wrong first cut keeps theta* out for good
     assert np.linalg.norm(soft[:3] - star[:3]) < np.linalg.norm(hard[:3] - star[:3])
+
+
+def test_the_scale_free_prior_is_uniform_in_log_magnitude_on_the_sign_unknown_weights():
+    from companion.core.robust import SCALE_FLOOR
+
+    fam = cost_family("4d")  # theta_1..3 in [-8, 8] (sign unknown), effort in [0, 0.5]
+    learner = make_learner("robust", fam)
+    theta = learner._to_theta(learner._z)
+    a, hi = SCALE_FLOOR, 8.0
+    v = np.log1p(np.abs(theta[:, :3]) / a) / np.log1p(hi / a)  # the prior's CDF of |theta_i|: U(0, 1)
+    assert np.all((v >= 0) & (v <= 1))
+    for i in range(3):
+        assert abs(np.median(v[:, i]) - 0.5) < 0.05 and abs(np.mean(theta[:, i] > 0) - 0.5) < 0.05
+    # half the prior's mass lies within a * (sqrt(1 + hi / a) - 1) = 0.27 of zero, not within 4
+    assert abs(np.median(np.abs(theta[:, 0])) - a * (np.sqrt(1 + hi / a) - 1)) < 0.1
+    assert abs(np.mean(theta[:, 3]) - 0.25) < 0.02  # the one-sided effort weight stays uniform
+    np.testing.assert_array_equal(learner.theta, fam.omega0_centre)
+
+
+def test_the_robust_learner_finds_a_small_weight_in_fewer_cuts_than_the_cutting_plane():
+    """theta* with |theta_3| ~ 0.03 in a box of +-8: the median of a scale-free posterior bisects
+    log|theta_3|; the cutting plane's centre halves a 16-wide interval."""
+    fam = cost_family("4d")
+    star = np.array([-0.05, 0.0, 0.03, 0.25])
+
+    def cuts_to_reach(learner, tol=0.02):
+        for k in range(30):
+            if abs(learner.theta[2] - star[2]) < tol:
+                return k
+            sign = 1.0 if learner.theta[2] > star[2] else -1.0
+            n = np.array([0.0, 0.0, sign, 0.0])  # theta_3 <= theta_k,3 (or >=): the truth's side
+            learner.add_cuts([Hyperplane(n, float(n @ learner.theta), (k,))])
+        return 30
+
+    fast, slow = cuts_to_reach(make_learner("robust", fam)), cuts_to_reach(Learner(fam))
+    assert fast < slow and fast <= 5, (fast, slow)
+
+
+def test_the_robust_learner_recovers_from_a_wrong_first_cut():
+    fam = cost_family("4d")
+    star = np.array([-0.05, 0.0, 0.03, 0.25])
+    hard = _teach(Learner(fam), star, 20, flips={0})
+    robust = _teach(make_learner("robust", fam), star, 20, flips={0})
+    assert np.linalg.norm(robust[:3] - star[:3]) < 0.1
+    assert np.linalg.norm(hard[:3] - star[:3]) > np.linalg.norm(robust[:3] - star[:3])

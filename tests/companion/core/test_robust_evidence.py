@@ -70,3 +70,20 @@ def test_the_earlier_of_two_opposite_cuts_in_a_flight_is_overridden():
     out = ev.add_cuts([repress, slip])
     assert [o.accepted for o in out] == [True, False] and "overridden" in out[1].reason
     assert ev.cuts == [repress]
+
+
+def test_the_override_learner_is_the_cutting_plane_with_the_same_flight_override():
+    from companion.core.robust import make_learner
+
+    fam = cost_family("4d")
+    cp, rb = Learner(fam), make_learner("override", fam)
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    for k in range(10):  # consistent flights: solve for solve the cutting plane
+        cp.add_cuts([_central_cut(cp.theta, STAR, rng_a, step=k)])
+        rb.add_cuts([_central_cut(rb.theta, STAR, rng_b, step=k)])
+        assert cp.theta.tobytes() == rb.theta.tobytes()
+    n = np.array([0.0, 0.0, 1.0, 0.0])
+    theta_k = rb.theta
+    out = rb.add_cuts([Hyperplane(-n, float(-n @ theta_k), (10,)), Hyperplane(n, float(n @ theta_k), (13,))])
+    assert [o.accepted for o in out] == [False, True]  # the slip at step 10, re-pressed at 13
+    assert rb.set_aside == ()  # nothing is ever set aside: the set-aside is off
