@@ -13,11 +13,12 @@ the press was meant): its lapse, the probability that its half-space is wrong, i
 eps_i = 1 - (1 - LAPSE) * trust_i, clipped to [LAPSE, 0.5]; a press at p = 0.55 is close to a coin
 flip, one at p = 0.99 close to the base lapse.
 
-Two designs (compared in README.md, "Robust learner"):
+The designs (measured in docs/experiments/2026-12-23-robust-learners.md; `make_learner("robust")`
+is the particle posterior with the scale-free prior, see `ParticleLearner`):
 
-- `ParticleLearner` (design b): a posterior over theta with Omega_0 as the uniform prior and each
-  cut's likelihood 1 - eps_i where its half-space holds and eps_i where it does not; theta_k is
-  the posterior mean. The posterior is carried by a particle cloud, updated per flight by
+- `ParticleLearner` (design b): a posterior over theta with a prior on Omega_0 (uniform, or
+  scale-free for `robust`) and each cut's likelihood 1 - eps_i where its half-space holds and
+  eps_i where it does not; theta_k is the posterior mean (median for `robust`). The posterior is carried by a particle cloud, updated per flight by
   sequential Monte Carlo: reweight by the new cuts' likelihood, systematic resampling, and
   random-walk Metropolis moves that leave the whole posterior invariant (proposal covariance
   from the cloud). This is probabilistic bisection (Waeber, Frazier, Henderson 2013) in r

@@ -34,6 +34,7 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -196,9 +197,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         meta = store.meta()
-        want = {"scenario": scenario.name, "cost": settings.cost, "learner": settings.learner}
         if "cost" in meta:  # a session journaled before the learner was: the cutting plane taught it
             meta.setdefault("learner", "cutting-plane")
+        # without --learner a journal resumes with its own learner (an upgrade keeps the session)
+        settings = replace(settings, learner=settings.resolved_learner(meta.get("learner")))
+        want = {"scenario": scenario.name, "cost": settings.cost, "learner": settings.learner}
         for name, value in want.items():
             if name in meta and meta[name] != value:
                 print(f"lfc companion: error: state file {settings.state_path} is a session of {name} {meta[name]!r}, "

@@ -29,7 +29,7 @@ class DaemonSettings:
     state_path: str = "lfc-state.db"
     scenario: str = "paper"
     cost: str = "4d"
-    learner: str = DEFAULT_LEARNER
+    learner: str | None = None  # None: the journal's learner, else DEFAULT_LEARNER (`resolved_learner`)
     filter: str = "on"
     filter_model: str | None = None
     signing_key_path: str | None = None
@@ -46,10 +46,14 @@ class DaemonSettings:
     vehicle_system: int = 1
     verbose: bool = False
 
+    def resolved_learner(self, journal_learner: str | None) -> str:
+        """The learner to run: the one asked for, else the journal's, else DEFAULT_LEARNER."""
+        return self.learner or journal_learner or DEFAULT_LEARNER
+
     def __post_init__(self) -> None:
         if self.cost not in ("4d", "7d"):
             raise SettingsError(f"--cost must be 4d or 7d, not {self.cost!r}")
-        if self.learner not in LEARNERS:
+        if self.learner is not None and self.learner not in LEARNERS:
             raise SettingsError(f"--learner must be one of {', '.join(LEARNERS)}, not {self.learner!r}")
         if self.filter not in ("on", "off"):
             raise SettingsError(f"--filter must be on or off, not {self.filter!r}")
@@ -128,8 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario name (companion/scenarios/NAME.toml) or path")
     p.add_argument("--cost", choices=("4d", "7d"), default=d.cost)
     p.add_argument("--learner", choices=LEARNERS, default=d.learner,
-                   help="how corrections move theta: the paper's cutting plane (default) or a robust "
-                        "learner (companion.core.robust); a journal resumes only with its own")
+                   help="how corrections move theta: robust (a posterior in which any cut may be wrong), "
+                        "cutting-plane (the paper's), or a research design (companion.core.robust). Default: "
+                        f"the journal's learner, {DEFAULT_LEARNER} for a new journal; a journal resumes only "
+                        "with its own")
     p.add_argument("--filter", choices=("on", "off"), default=d.filter,
                    help="correction filter (companion/models/filter.onnx)")
     p.add_argument("--filter-model", default=None, metavar="PATH")

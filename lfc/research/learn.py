@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", choices=tuple(TEACHERS), default="sim", help="simulated operator (--list-teachers)")
     p.add_argument("--list-teachers", action="store_true", help="list the operator population and exit")
     p.add_argument("--learner", choices=LEARNERS, default=DEFAULT_LEARNER,
-                   help="robust (default: the cutting plane with the same-flight override), cutting-plane (the "
+                   help="robust (default: a posterior in which any cut may be wrong), cutting-plane (the "
                         "paper's hard cuts), or a research design (companion/core/robust.py)")
     p.add_argument("--eq6-flip", type=probability, default=None, metavar="P",
                    help="the eq6 teacher turns each correction into the opposite key with probability P")

@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-from lfc.args import seed_int
+from lfc.args import positive_int, probability, seed_int
 
 # the simulated operator's seed: its offline session learns under every press-timing perturbation
 # tried (learning is chaotic in press timing, and live timing is never the offline one; docs/decisions.md)
@@ -186,16 +186,22 @@ def start_px4(args, out: Path, log):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfc demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="out/demo", help="journal, logs and report go here")
-    p.add_argument("--speed", type=float, default=None, help=f"the sitl's speed (5; {VIEW_SPEED} with --view)")
-    p.add_argument("--slip-rate", type=float, default=0.2)
-    p.add_argument("--max-flights", type=int, default=20)
+    from companion.daemon.settings import _bounded
+    from companion.daemon.time_scale import MAX_DRAG_FF_PER_S
+
+    p.add_argument("--speed", type=_bounded(float, 0.01, 50.0, "a speed factor"), default=None,
+                   help=f"the sitl's speed (5; {VIEW_SPEED} with --view)")
+    p.add_argument("--slip-rate", type=probability, default=0.2)
+    p.add_argument("--max-flights", type=positive_int, default=20)
     p.add_argument("--filter", choices=("on", "off"), default="on")
     from companion.core.robust import DEFAULT_LEARNER, LEARNERS
     p.add_argument("--learner", choices=LEARNERS, default=DEFAULT_LEARNER,
                    help=f"the companion's learner (default {DEFAULT_LEARNER})")
-    p.add_argument("--drag-ff", type=float, default=SIM_DRAG_FF_PER_S, metavar="K",
+    p.add_argument("--drag-ff", type=_bounded(float, 0.0, MAX_DRAG_FF_PER_S, "a drag per mass in 1/s"),
+                   default=SIM_DRAG_FF_PER_S, metavar="K",
                    help=f"the companion's --drag-ff (default {SIM_DRAG_FF_PER_S:g}: the simulated airframe's)")
-    p.add_argument("--setpoint-preview", type=float, default=SIM_SETPOINT_PREVIEW_S, metavar="S",
+    p.add_argument("--setpoint-preview", type=_bounded(float, 0.0, 2.0, "a time in s"),
+                   default=SIM_SETPOINT_PREVIEW_S, metavar="S",
                    help=f"the companion's --setpoint-preview (default {SIM_SETPOINT_PREVIEW_S:g})")
     p.add_argument("--seed", type=seed_int, default=DEMO_TEACHER_SEED, help="the simulated operator's seed")
     p.add_argument("--timeout", type=_positive_seconds, default=None,

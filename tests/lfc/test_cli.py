@@ -353,3 +353,17 @@ def test_that_train_refuses_an_out_that_is_a_fifo_or_a_link_and_leaves_it(tmp_pa
 def test_that_eval_refuses_more_workers_than_it_allows():
     res = _lfc("eval", "--workers", "1000", "--quick")
     assert res.returncode == 2 and "at most 64 worker" in res.stderr and "Traceback" not in res.stderr, res.stderr
+
+
+def test_lfc_demo_refuses_out_of_range_numbers_before_it_starts_anything():
+    import pytest
+
+    from lfc.station.demo import build_parser
+
+    for bad in (["--drag-ff", "nan"], ["--drag-ff", "99"], ["--setpoint-preview", "-1"], ["--speed", "0"],
+                ["--slip-rate", "2"], ["--max-flights", "-3"]):
+        with pytest.raises(SystemExit) as exit_:
+            build_parser().parse_args(bad)
+        assert exit_.value.code == 2, bad
+    args = build_parser().parse_args(["--drag-ff", "0.7", "--speed", "5", "--max-flights", "4"])
+    assert (args.drag_ff, args.speed, args.max_flights) == (0.7, 5.0, 4)

@@ -70,8 +70,10 @@ def test_that_the_learner_is_a_setting_and_a_journal_resumes_only_with_its_own(t
     with pytest.raises(SystemExit) as exit_:
         DaemonSettings.parse(["--learner", "bisection"])
     assert exit_.value.code == 2
-    assert DaemonSettings.parse([]).learner == "robust"  # the design that won on the operator population
-    assert DaemonSettings.parse(["--learner", "cutting-plane"]).learner == "cutting-plane"
+    default = DaemonSettings.parse([])
+    assert default.resolved_learner(None) == "robust"  # a new journal: the design that won on the population
+    assert default.resolved_learner("cutting-plane") == "cutting-plane"  # a journal resumes with its own
+    assert DaemonSettings.parse(["--learner", "cutting-plane"]).resolved_learner("robust") == "cutting-plane"
     state = tmp_path / "s.db"
     s = Store(state)
     s.set_meta("scenario", "paper")
