@@ -359,8 +359,6 @@ def _robustness_grid(args) -> tuple[tuple, tuple, tuple, tuple]:
     from companion.core.robust import LEARNERS
     from lfc.research import eval_robustness as er
 
-    rows = er.SIM_TEACHERS + ("eq6-flip-0", "eq6-flip-0.1", "eq6-flip-0.2", "eq6-planted")
-
     def listed(text: str, allowed, what: str) -> tuple:
         items = tuple(x.strip() for x in text.split(",") if x.strip())
         bad = [x for x in items if x not in allowed]
@@ -369,7 +367,7 @@ def _robustness_grid(args) -> tuple[tuple, tuple, tuple, tuple]:
                              f"{', '.join(allowed)}")
         return items
 
-    teachers = listed(args.teachers, rows, "teachers") if args.teachers else rows
+    teachers = listed(args.teachers, er.ROWS, "teachers") if args.teachers else er.ROWS
     learners = listed(args.learners, LEARNERS, "learners")
     costs = listed(args.costs, tuple(FAMILIES), "costs")
     try:

@@ -35,6 +35,7 @@ MAX_FLIGHTS = 20
 EQ6_PRESSES = 3
 SIM_TEACHERS = ("sim", "rulefree", "altslips", "independent", "late", "early")
 EQ6_ROWS = (("eq6", 0.0), ("eq6", 0.1), ("eq6", 0.2), ("eq6-planted", 0.0))
+ROWS = SIM_TEACHERS + tuple(f"eq6-flip-{flip:g}" if name == "eq6" else name for name, flip in EQ6_ROWS)
 
 
 @dataclass(frozen=True)
