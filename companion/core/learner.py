@@ -152,11 +152,16 @@ class Learner:
         self.cuts.clear()
         del self._ellipsoids[1:]
 
-    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None) -> list[CutOutcome]:
+    def silent_flight(self) -> None:
+        """A whole flight failed without an applied cut. The paper's learner takes nothing from it:
+        theta_k only moves with a cut."""
+
+    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None, silent: int = 0) -> list[CutOutcome]:
         """Rebuild Omega_k from a journal of applied cuts (resume after a restart): the cuts of
         one flight (consecutive equal entries of `flights`) together, as `add_cuts` applied them,
         so theta_k is the one solved before the restart, to the bit (unless a flight's cuts had to
-        be applied one by one, where one was rejected); without `flights`, one by one."""
+        be applied one by one, where one was rejected); without `flights`, one by one. `silent`
+        (flights without a cut since the last one) does not move the cutting plane."""
         self.reset()
         if flights is None:
             return [self.add_cut(c) for c in cuts]

@@ -88,6 +88,7 @@ class _RobustBase:
         self._unit_c = np.zeros(0)
         self._log_in = np.zeros(0)  # log(1 - eps_i)
         self._log_out = np.zeros(0)  # log(eps_i)
+        self.silent = 0  # whole flights failed without an applied cut since the cut set last changed
 
     # ---------------------------------------------------------------- cuts
     def _unit(self, cut: Hyperplane) -> tuple[np.ndarray, float]:
@@ -107,6 +108,7 @@ class _RobustBase:
             self._log_out = np.append(self._log_out, math.log(eps))
 
     def _truncate(self, m: int) -> None:
+        self.silent = 0
         del self.cuts[m:]
         self._unit_n, self._unit_c = self._unit_n[:m], self._unit_c[:m]
         self._log_in, self._log_out = self._log_in[:m], self._log_out[:m]
@@ -130,22 +132,29 @@ class _RobustBase:
         if valid:
             self._append(valid)
             self._update(len(valid))
+            self.silent = 0
         return [CutOutcome(c, why is None, why or "applied") for c, why in zip(cuts, refusals)]
 
-    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None) -> list[CutOutcome]:
+    def silent_flight(self) -> None:
+        """A whole failed flight gave no applied cut (nothing seen to correct, or every press
+        filtered out): counted, see `ParticleLearner`'s explore."""
+        self.silent += 1
+
+    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None, silent: int = 0) -> list[CutOutcome]:
         """Rebuild from a journal of applied cuts, a flight's cuts together (as `add_cuts` applied
-        them): the same theta_k to the bit. Without `flights`, one by one."""
-        self.reset()
-        if flights is None:
-            return [o for c in cuts for o in self.add_cuts([c])]
-        if len(flights) != len(cuts):
+        them), and the count of silent flights since the cut set last changed (`silent_flight`):
+        the same theta_k to the bit. Without `flights`, one by one."""
+        if isinstance(silent, bool) or not isinstance(silent, (int, np.integer)) or silent < 0:
+            raise ValueError(f"restore: silent must be a count of flights, not {silent!r}")
+        if flights is not None and len(flights) != len(cuts):
             raise ValueError(f"restore: {len(cuts)} cuts but {len(flights)} flight numbers")
+        self.reset()
         outcomes: list[CutOutcome] = []
-        for _, group in itertools.groupby(zip(cuts, flights), key=lambda cf: cf[1]):
+        for _, group in itertools.groupby(zip(cuts, flights or range(len(cuts))), key=lambda cf: cf[1]):
             outcomes += self.add_cuts([c for c, _ in group])
+        self.silent = int(silent)
         return outcomes
 
-    # ---------------------------------------------------------------- theta
     def _to_theta(self, z: np.ndarray) -> np.ndarray:
         return self._lo + self._span * z
 
@@ -172,19 +181,25 @@ class ParticleLearner(_RobustBase):
     sequential Monte Carlo.
 
     The prior is uniform on Omega_0, or with prior="scale-free" uniform in log|theta_i| for each
-    weight whose box is symmetric about 0 (its sign and its scale unknown: density proportional
-    to 1 / (|theta_i| + SCALE_FLOOR), the scale-invariant prior of a scale parameter, Jeffreys
-    1946) and uniform for the others (one-sided boxes: the quadratic and effort weights). A box
+    state weight whose scale is unknown: a box symmetric about 0 (sign unknown too) or one from 0
+    (the 7-D quadratic weights); density proportional to 1 / (|theta_i| + SCALE_FLOOR), the
+    scale-invariant prior of a scale parameter (Jeffreys 1946). The effort weight stays uniform. A box
     of +-8 says "some weight up to 8"; a uniform prior on it also says |theta_i| > 0.08 with
     probability 0.99, which no one meant: the 4-D task's success set lies at |theta_3| ~ 0.03.
-    Under the scale-free prior a cut's half-space is weighed by the orders of magnitude it keeps,
-    so the query point (the median) bisects log|theta_i| and a small theta* is reached in a few
-    flights instead of the ten halvings of a 16-wide box."""
+    Under it the median bisects log|theta_i|: a small theta* is reached in a few flights, not
+    in the ten halvings of a 16-wide box.
+
+    With explore=True a whole failed flight without an applied cut (`silent_flight`) makes theta
+    another summary of the same posterior: the mean after the first, then a particle drawn by a
+    seed from the cut history and the count (Thompson sampling). Flying theta_k again would give
+    the same plan and the same silence to the flight limit. A silence is not a cut: the posterior
+    stays, and the next cut returns theta to the estimator."""
 
     def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE,
                  n_particles: int = N_PARTICLES, move_sweeps: int = MOVE_SWEEPS, estimator: str = "mean",
-                 prior: str = "uniform", scale_floor: float = SCALE_FLOOR):
+                 prior: str = "uniform", scale_floor: float = SCALE_FLOOR, explore: bool = False):
         super().__init__(family, max_effort_cosine, base_lapse)
+        self.explore = bool(explore)
         if prior not in ("uniform", "scale-free") or estimator not in ("mean", "median"):
             raise ValueError(f"prior {prior!r} / estimator {estimator!r}: expected uniform|scale-free, mean|median")
         self.estimator = estimator
@@ -192,7 +207,9 @@ class ParticleLearner(_RobustBase):
         self.n_particles = int(n_particles) // 2 * 2
         self.move_sweeps = int(move_sweeps)
         lo, hi = np.asarray(family.omega0_lo, float), np.asarray(family.omega0_hi, float)
-        self._sym = (prior == "scale-free") & np.isclose(lo, -hi) & (hi > 0)  # sign-unknown weights
+        free = prior == "scale-free"
+        self._sym = free & np.isclose(lo, -hi) & (hi > 0)  # sign-unknown weights
+        self._scaled = self._sym | (free & (lo == 0) & (hi > 0) & (family.effort == 0))  # and the positive ones
         self._zero_z = -self._lo / self._span  # z of theta = 0
         self._floor_z = float(scale_floor) / float(self._span[0])  # one scale for every axis
         self._hi_theta = hi
@@ -202,26 +219,31 @@ class ParticleLearner(_RobustBase):
     def reset(self) -> None:
         self._truncate(0)
         rng = np.random.default_rng(0)
-        if not self._sym.any():
+        if not self._scaled.any():
             half = rng.random((self.n_particles // 2, self.family.dim))
             half = half * self._zhi
             self._z = np.vstack([half, self._zhi - half])  # antithetic: the prior's mean is Omega_0's centre
-        else:  # inverse CDF of the scale-free density on [-hi, hi], each sign with probability 1/2
+        else:  # inverse CDF of the scale-free density on [0, hi], a sign-unknown weight's sign +-1 at 1/2
             u = rng.random((self.n_particles, self.family.dim))
             a = self._floor
-            sign = np.where(rng.random((self.n_particles, self.family.dim)) < 0.5, -1.0, 1.0)
-            theta = np.where(self._sym, sign * a * ((1.0 + self._hi_theta / a) ** u - 1.0),
+            sign = np.where(self._sym & (rng.random((self.n_particles, self.family.dim)) < 0.5), -1.0, 1.0)
+            theta = np.where(self._scaled, sign * a * ((1.0 + self._hi_theta / a) ** u - 1.0),
                              self._lo + self._span * u * self._zhi)
             self._z = (theta - self._lo) / self._span
         self._states: dict[int, np.ndarray] = {0: self._z}
 
     def _log_prior(self, z: np.ndarray) -> np.ndarray | float:
-        if not self._sym.any():
+        if not self._scaled.any():
             return 0.0
-        d = np.abs(z[:, self._sym] - self._zero_z[self._sym]) + self._floor_z
+        d = np.abs(z[:, self._scaled] - self._zero_z[self._scaled]) + self._floor_z
         return -np.log(d).sum(axis=1)
 
     def _centre_z(self) -> np.ndarray:
+        if self.explore and self.silent:
+            if self.silent == 1:
+                return self._z.mean(axis=0)
+            draw = np.random.default_rng([self._seed(), self.silent]).integers(len(self._z))
+            return self._z[draw].copy()
         if not self.cuts:
             return 0.5 * self._zhi
         if self.estimator == "median":  # coordinate-wise: robust to the lapse floor's far mass
@@ -448,7 +470,8 @@ def make_learner(name: str, family: CostFamily):
     """The learner `name` of LEARNERS.
 
     "robust", the design that won on the operator population, is the particle posterior with the
-    scale-free prior, lapse ROBUST_LAPSE and its coordinate-wise median as theta_k. "override" (the
+    scale-free prior, lapse ROBUST_LAPSE, its coordinate-wise median as theta_k, and after a silent
+    failed flight the mean, then posterior draws (explore). "override" (the
     cutting plane with the same-flight override, companion/core/robust_evidence.py), "consensus"
     (the maximum-volume ellipsoid on the cuts a particle posterior believes), "particles" (uniform
     prior, mean), "soft-centre" and "evidence" are the other designs measured, kept for research."""
@@ -456,7 +479,7 @@ def make_learner(name: str, family: CostFamily):
         return Learner(family)
     if name == "robust":
         return ParticleLearner(family, base_lapse=ROBUST_LAPSE, n_particles=ROBUST_PARTICLES,
-                               move_sweeps=ROBUST_SWEEPS, estimator="median", prior="scale-free")
+                               move_sweeps=ROBUST_SWEEPS, estimator="median", prior="scale-free", explore=True)
     if name == "consensus":
         return ConsensusLearner(family)
     if name == "particles":

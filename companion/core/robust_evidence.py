@@ -139,10 +139,14 @@ class EvidenceLearner:
         self._replay(cuts, flights, outcomes)
         return last
 
+    def silent_flight(self) -> None:
+        """A whole flight failed without an applied cut: nothing to learn (as the cutting plane)."""
+
     def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None,
-                outcomes: dict | None = None) -> list[CutOutcome]:
+                outcomes: dict | None = None, silent: int = 0) -> list[CutOutcome]:
         """Rebuild from a journal of applied cuts, a flight's cuts together; `outcomes` maps a
-        flight number to its (gates passed, landing error) where `use_outcomes` needs it."""
+        flight number to its (gates passed, landing error) where `use_outcomes` needs it. `silent`
+        flights do not move it."""
         if flights is None:
             flights = list(range(len(cuts)))
         if len(flights) != len(cuts):

@@ -93,12 +93,16 @@ class TeachingSession:
                 skipped.append(CutOutcome(None, False, str(err)))
         return cuts, skipped
 
-    def update(self, corrections: list[Correction]) -> tuple[list[CutOutcome], UpdateTiming]:
-        """Cut with the corrections of the flight just flown, move theta, re-plan."""
+    def update(self, corrections: list[Correction], whole_flight: bool = True) -> tuple[list[CutOutcome], UpdateTiming]:
+        """Cut with the corrections of the flight just flown (a failed one: a success ends the
+        session), move theta, re-plan. A whole flight without an applied cut is told to the learner
+        (`silent_flight`); a flight cut short is not, its silence says nothing of the plan's end."""
         t0 = time.perf_counter()
         cuts, skipped = self.cuts_for(self.plan, corrections)
         t1 = time.perf_counter()
         outcomes = skipped + self.learner.add_cuts(cuts)
+        if whole_flight and not any(o.accepted for o in outcomes):
+            self.learner.silent_flight()
         t2 = time.perf_counter()
         self.plan = self.planner.solve(self.learner.theta)
         t3 = time.perf_counter()

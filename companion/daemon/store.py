@@ -402,10 +402,11 @@ class Store(JournalExtras):
         return PressRow(*r)
 
     def decide_flight(self, k: int, verdicts: list[tuple[int, str, float, int | None, float | None]],
-                      cuts: list[tuple[Hyperplane, bool, str]], theta_at) -> None:
+                      cuts: list[tuple[Hyperplane, bool, str]], theta_at, silent: bool = False) -> None:
         """One transaction: each press's verdict (seq, "accepted" | "rejected", probability,
         next_key, interval_s), the flight's cuts (hyperplane, applied?, reason), the flight decided
-        (its outcome, "flown" or "interrupted", stays)."""
+        (its outcome, "flown" or "interrupted", stays), and with `silent` a "silent_flight" event
+        (a whole failed flight without an applied cut, `silent_flights`)."""
         now = time.time()
         rows = [(k, json.dumps(h.normal.tolist()), float(h.offset), json.dumps(list(map(int, h.steps))),
                  json.dumps([float(v) for v in theta_at]), int(ok), reason, now, float(h.trust))
@@ -418,6 +419,8 @@ class Store(JournalExtras):
                 self.db.executemany("INSERT INTO cuts(flight, normal, offset, steps, theta_at, active, reason, "
                                     "made_wall, trust) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
                 self.db.execute("UPDATE flights SET decided_wall = ? WHERE k = ?", (now, k))
+                if silent:
+                    self.db.execute("INSERT INTO events(wall, kind, text) VALUES (?, 'silent_flight', ?)", (now, str(int(k))))
         except sqlite3.Error as err:
             raise StoreError(f"state file {self.path}: {err}") from None
 
@@ -446,6 +449,19 @@ class Store(JournalExtras):
 
         parsed = [self._parse(f"cut {r[0]}", cut, r) for r in rows]
         return [c for c, _ in parsed], [k for _, k in parsed]
+
+    def silent_flights(self) -> int:
+        """Silent flights (decide_flight's `silent`) since the cut set last changed: after the last
+        flight that applied a cut (active, or undone or reset since) and the last undo or reset.
+        The robust learner's `restore(..., silent=)`: with it theta_k is rebuilt to the bit."""
+        last_cut = self._read("SELECT COALESCE(MAX(flight), 0) FROM cuts "
+                              "WHERE active = 1 OR reason IN ('undone', 'reset')")[0][0]
+        last_change = self._read("SELECT COALESCE(MAX(id), 0) FROM events "
+                                 "WHERE kind = 'control' AND text IN ('undo', 'reset')")[0][0]
+        rows = self._read("SELECT id, text FROM events WHERE kind = 'silent_flight' AND id > ?", (last_change,))
+        if not is_integer(last_cut):
+            raise StoreError(f"state file {self.path}: a cut's flight is corrupt ({last_cut!r})")
+        return sum(self._parse(f"event {event_id}", int, text) > last_cut for event_id, text in rows)
 
     def undo_cut(self) -> bool:
         """Deactivate the last active cut; False if there is none."""

@@ -256,7 +256,7 @@ class TeachingLoop:
         if self.open_flight is not None:
             cut_short, self.open_flight = self.open_flight, None
             self.store.end_flight(cut_short, "interrupted", None, None, None, False)
-            self.update.decide(cut_short)
+            self.update.decide(cut_short, whole_flight=False)
             k = cut_short + 1
         return k
 

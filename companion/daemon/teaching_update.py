@@ -39,8 +39,10 @@ class Update:
         self.announcer = announcer
         self.stats = stats  # what was taken (planner_failures counted here)
 
-    def decide(self, k: int) -> None:
-        """The filter's verdict on flight k's presses, their cuts, theta_{k+1}, the new plan (journaled)."""
+    def decide(self, k: int, whole_flight: bool = True) -> None:
+        """The filter's verdict on flight k's presses, their cuts, theta_{k+1}, the new plan (journaled).
+        `whole_flight`: flight k flew its plan to the end (not cut short); only then is a flight
+        without an applied cut a silent one for the learner (`TeachingSession.update`)."""
         from companion.core.learner import CutOutcome
         from companion.core.teaching import Correction
 
@@ -75,7 +77,7 @@ class Update:
         theta_at = plan_before.theta
         n_cuts = len(self.session.learner.cuts)
         try:
-            outcomes, timing = self.session.update(corrections)
+            outcomes, timing = self.session.update(corrections, whole_flight)
             log.info("update: %d corrections, %.0f ms", len(corrections), timing.iteration_ms)
         except _planner_failures() as err:
             # the cuts made before the failure stand (journaled below); the flown plan is kept
@@ -87,7 +89,8 @@ class Update:
             if not o.accepted:
                 out.say(SEV_WARNING, f"cut rejected: {o.reason}"[:50])
         self.session.plan = self._good_plan(self.session.plan, plan_before)
-        self.store.decide_flight(k, rows, cut_rows, theta_at)
+        silent = whole_flight and not any(o.accepted for o in outcomes)
+        self.store.decide_flight(k, rows, cut_rows, theta_at, silent=silent)
         out.publish_theta()
 
     def planner_failed(self, text: str) -> None:
@@ -120,7 +123,7 @@ class Update:
 
     def relearn(self) -> None:
         """Undo / reset: rebuild Omega_k from the journal's active cuts and re-plan."""
-        self.session.learner.restore(*self.store.active_cuts_with_flights())
+        self.session.learner.restore(*self.store.active_cuts_with_flights(), silent=self.store.silent_flights())
         self.replan_or_keep()
         self.announcer.publish_theta()
 
@@ -162,8 +165,9 @@ class Update:
         """Rebuild the session from the journal; returns the next flight number."""
         flights = self.store.flights()
         cuts, cut_flights = self.store.active_cuts_with_flights()
-        if cuts:
-            outcomes = self.session.learner.restore(cuts, cut_flights)
+        silent = self.store.silent_flights()
+        if cuts or silent:
+            outcomes = self.session.learner.restore(cuts, cut_flights, silent=silent)
             bad = [o for o in outcomes if not o.accepted]
             if bad:
                 log.warning("resume: %d journaled cuts no longer apply", len(bad))
@@ -178,12 +182,13 @@ class Update:
         self.announcer.say(SEV_NOTICE, f"resumed: {len(self.session.learner.cuts)} cuts, flight {last.k}")
         self.announcer.flight_k = last.k
         flown = self._journaled_plan(last)  # also the next solve's warm start, as without the restart
+        whole = last.outcome == "flown"
         if not last.decided and last.outcome is None:
             self.store.end_flight(last.k, "interrupted", None, None, None, False)
         if not last.decided and flown is not None:
             # the interrupted flight: decide its journaled presses on the plan it flew
             self.session.plan = flown
-            self.decide(last.k)
+            self.decide(last.k, whole_flight=whole)
         else:
             if not last.decided:
                 self._reject_presses(last.k, "plan not journaled")

@@ -93,7 +93,8 @@ def test_that_kill_9_during_a_flight_resumes_the_same_theta_and_loses_no_acknowl
 
 def _assert_the_journal_rebuilds_every_theta_to_the_bit(state, learner: str) -> None:
     """Each journaled theta_k (k >= 2) is the learner restored from the cuts of flights before k
-    (with their journaled trust), bit for bit: what a restart at any flight resumes to."""
+    (with their journaled trust) and the silent flights since the last of them, bit for bit: what
+    a restart at any flight resumes to."""
     from companion.core.cost import cost_family
     from companion.core.robust import make_learner
     from companion.daemon.store import Store
@@ -102,11 +103,14 @@ def _assert_the_journal_rebuilds_every_theta_to_the_bit(state, learner: str) -> 
     try:
         cuts, flights = s.active_cuts_with_flights()
         rows = s.flights()
+        silent = [int(text) for _, _, text in s.events("silent_flight")]
     finally:
         s.close()
     assert cuts, "the session made no cut to restore"
     for row in rows[1:]:
         before = [(c, k) for c, k in zip(cuts, flights) if k < row.k]
+        last_cut = max([k for _, k in before], default=0)
         fresh = make_learner(learner, cost_family("4d"))
-        fresh.restore([c for c, _ in before], [k for _, k in before])
+        fresh.restore([c for c, _ in before], [k for _, k in before],
+                      silent=sum(last_cut < k < row.k for k in silent))
         assert fresh.theta.tolist() == row.theta, (row.k, fresh.theta.tolist(), row.theta)

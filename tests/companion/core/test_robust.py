@@ -134,3 +134,62 @@ def test_the_robust_learner_recovers_from_a_wrong_first_cut():
     robust = _teach(make_learner("robust", fam), star, 20, flips={0})
     assert np.linalg.norm(robust[:3] - star[:3]) < 0.1
     assert np.linalg.norm(hard[:3] - star[:3]) > np.linalg.norm(robust[:3] - star[:3])
+
+
+def test_a_silent_flight_flies_the_mean_then_posterior_draws_and_a_cut_returns_to_the_median():
+    """A failed flight without a cut: the same theta would fly the same plan to the same silence."""
+    fam = cost_family("4d")
+    rng = np.random.default_rng(5)
+    star = np.array([-0.05, 0.0, 0.03, 0.25])
+    live = make_learner("robust", fam)
+    for k in range(3):
+        live.add_cuts([_central_cut(live.theta, star, rng)])
+    median = live.theta
+    np.testing.assert_array_equal(median, live._to_theta(np.median(live._z, axis=0)))
+    live.silent_flight()
+    np.testing.assert_array_equal(live.theta, live._to_theta(live._z.mean(axis=0)))
+    assert not np.array_equal(live.theta, median)
+    particles = live._to_theta(live._z)
+    draws = []
+    for s in (2, 3, 4):
+        live.silent_flight()
+        draws.append(live.theta)
+        assert np.any(np.all(particles == draws[-1], axis=1)), "a draw is one of the posterior's particles"
+    assert len({d.tobytes() for d in draws}) > 1, "each silent flight draws again"
+    # the journal's restore with the count gives the same theta, to the bit
+    fresh = make_learner("robust", fam)
+    fresh.restore(list(live.cuts), [0, 1, 2], silent=4)
+    assert fresh.theta.tobytes() == live.theta.tobytes()
+    # a cut clears the count: theta is the posterior's median again
+    live.add_cuts([_central_cut(live.theta, star, rng)])
+    assert live.silent == 0
+    np.testing.assert_array_equal(live.theta, live._to_theta(np.median(live._z, axis=0)))
+
+
+def test_the_cutting_plane_does_not_move_for_a_silent_flight_and_restore_refuses_a_bad_count():
+    fam = cost_family("4d")
+    rng = np.random.default_rng(1)
+    star = np.array([1.0, -2.0, 0.5, 0.25])
+    hard = Learner(fam)
+    hard.add_cuts([_central_cut(hard.theta, star, rng)])
+    before = hard.theta.tobytes()
+    hard.silent_flight()
+    assert hard.theta.tobytes() == before
+    robust = make_learner("robust", fam)
+    for bad in (-1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="silent"):
+            robust.restore([], [], silent=bad)
+
+
+def test_the_scale_free_prior_is_log_uniform_on_the_7d_quadratic_weights_and_uniform_on_effort():
+    from companion.core.robust import SCALE_FLOOR
+
+    fam = cost_family("7d")  # [rx^2, rx, ry^2, ry, rz^2, rz, |u|^2]: quadratic in [0, 1], linear in [-8, 8]
+    theta = make_learner("robust", fam)._to_theta(make_learner("robust", fam)._z)
+    a = SCALE_FLOOR
+    for i, hi in ((0, 1.0), (2, 1.0), (4, 1.0), (1, 8.0), (3, 8.0), (5, 8.0)):
+        v = np.log1p(np.abs(theta[:, i]) / a) / np.log1p(hi / a)
+        assert np.all((v >= 0) & (v <= 1)) and abs(np.median(v) - 0.5) < 0.05, i
+    for i in (0, 2, 4):
+        assert np.all(theta[:, i] >= 0)
+    assert abs(np.mean(theta[:, 6]) - 0.25) < 0.02

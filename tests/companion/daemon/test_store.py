@@ -474,3 +474,35 @@ os._exit(0 if s.abandoned else 3)
     assert res.returncode == 0, (res.returncode, res.stdout, res.stderr)
     n_errors, abandoned, message = res.stdout.split(" ", 2)
     assert n_errors == "3" and abandoned == "True" and "not writable" in message, res.stdout
+
+
+def test_that_silent_flights_count_since_the_cut_set_last_changed(store):
+    """decide_flight(silent=True) journals a silent flight; the count restarts after a flight that
+    applied a cut, an undo or a reset (the robust learner's `restore(..., silent=)`)."""
+    theta = [0, 0, 0, 0.25]
+    cut = (Hyperplane(np.array([0.6, 0.8, 0.0, 0.0]), 0.5, (10,)), True, "applied")
+    refused = (Hyperplane(np.array([0.0, 0.0, 0.0, 1.0]), 0.1, (3,)), False, "bounds only the effort weight")
+
+    def decide(k, cuts, silent):
+        store.begin_flight(k, theta, 1.0, 0, "converged", True, np.zeros((52, 13)), np.zeros((51, 4)))
+        store.end_flight(k, "flown", None, None, None, False)
+        store.decide_flight(k, [], cuts, theta, silent=silent)
+
+    decide(1, [], True)
+    decide(2, [refused], True)
+    assert store.silent_flights() == 2
+    decide(3, [cut], False)
+    assert store.silent_flights() == 0
+    decide(4, [], True)
+    assert store.silent_flights() == 1
+    store.undo_cut()
+    store.event("control", "undo")
+    assert store.silent_flights() == 0  # the undone cut's flight and the undo both reset it
+    decide(5, [], True)
+    decide(6, [], False)  # decided without being silent (cut short): not counted
+    assert store.silent_flights() == 1
+    store.reset_cuts()
+    store.event("control", "reset")
+    assert store.silent_flights() == 0
+    decide(7, [], True)
+    assert store.silent_flights() == 1
