@@ -4,9 +4,10 @@ The cutting-plane learner (companion/learner.py) intersects Omega_k with every c
 cut through theta_k leaves a smaller set without theta*, and the set almost never becomes empty
 to say so (every later cut also passes through the current centre). The learners here keep
 every cut as evidence that can be outweighed, with the same interface as `Learner` (flight cuts
-in; `theta`, `volume`, `ellipsoid`, `cuts`, `undo`, `reset`, `restore`), each theta_k a
-deterministic function of the cuts (and their grouping into flights), so a restart that restores
-the journal's cuts gets theta_k to the bit.
+in, and `silent_flight` for a failed flight without one; `theta`, `volume`, `ellipsoid`, `cuts`,
+`undo`, `reset`, `restore`), each theta_k a deterministic function of the cuts (their grouping
+into flights, and the silent flights since the last), so a restart that restores the journal's
+cuts gets theta_k to the bit. What they share is in companion/core/robust_base.py.
 
 Each cut carries a trust in [0, 1] (`Hyperplane.trust`, the correction filter's probability that
 the press was meant): its lapse, the probability that its half-space is wrong, is
@@ -28,11 +29,8 @@ is the particle posterior with the scale-free prior, see `ParticleLearner`):
   rounds; the filter-resample-jitter ensemble is that of Xie et al.'s hypothesis-space batch
   cutting (arXiv 2502.02921); the trust scaling is Bajcsy et al. / Bobu et al.'s (CoRL 2017 /
   2018) weighting of a correction by the probability that it is relevant.
-- `SoftCentreLearner` (design a): the analytic centre of Omega_k where each cut may be violated
-  at a price, an L1-penalised slack s_i with weight lam * trust_i:
-      min_theta  -sum_box log(margin) + sum_i min_{s_i >= 0} [-log(m_i(theta) + s_i) + lam w_i s_i],
-  whose inner minimum is -log m_i for m_i >= delta_i = 1 / (lam w_i) and continues linearly below
-  (a log barrier that turns into an exact L1 penalty). Newton's method from Omega_0's centre.
+- `SoftCentreLearner` (design a, companion/core/robust_soft.py): the analytic centre of Omega_k
+  with L1-penalised slacks.
 
 Both work in z = (theta - lo) / s with one scale s (Omega_0's widest side) for every axis, so that
 Omega_0 keeps its shape: a thin side (the effort weight, 0-0.5 against +-8) stays thin and is
@@ -42,7 +40,6 @@ per-axis unit coordinates both designs moved the effort weight and learnt far sl
 from __future__ import annotations
 
 import hashlib
-import itertools
 import math
 from dataclasses import replace
 
@@ -50,130 +47,17 @@ import numpy as np
 
 from companion.core.cost import CostFamily
 from companion.core.hyperplane import Hyperplane
-from companion.core.learner import MAX_EFFORT_COSINE, CutOutcome, Learner
+from companion.core.learner import MAX_EFFORT_COSINE, Learner
 from companion.core.mve import Ellipsoid, MVEError, mve
+from companion.core.robust_base import LAPSE, _RobustBase
 
-LAPSE = 0.05  # base probability that a trusted correction's half-space is wrong
-MAX_LAPSE = 0.5  # a cut never counts against its own side
 N_PARTICLES = 2000
 MOVE_SWEEPS = 12  # Metropolis sweeps per flight update
 SCALE_FLOOR = 0.01  # the scale-free prior's floor: |theta_i| below it counts as zero (theta units)
 ROBUST_LAPSE, ROBUST_PARTICLES, ROBUST_SWEEPS = 0.1, 1000, 8  # `robust` (make_learner)
-SOFT_DELTA = 0.05  # design a: margin (unit coordinates) where a fully trusted cut's barrier turns linear
 
 LEARNERS = ("cutting-plane", "robust", "override", "consensus", "particles", "soft-centre", "evidence")
 DEFAULT_LEARNER = "robust"  # the design that won on the population (docs/decisions.md, "The robust learner")
-
-
-def lapse(trust: float, base: float = LAPSE) -> float:
-    """eps_i of a cut of this trust (see the module docstring)."""
-    t = float(trust) if math.isfinite(trust) else 0.0
-    return float(min(MAX_LAPSE, max(base, 1.0 - (1.0 - base) * min(1.0, max(0.0, t)))))
-
-
-class _RobustBase:
-    """Shared: Omega_0's unit coordinates, refusals (as Learner's), cut bookkeeping, restore."""
-
-    def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE):
-        self.family = family
-        self.max_effort_cosine = max_effort_cosine
-        self.base_lapse = base_lapse
-        self._refuser = Learner(family, max_effort_cosine)  # only its `_refusal` and `polytope` box are used
-        self._lo = np.asarray(family.omega0_lo, dtype=float)
-        span = np.asarray(family.omega0_hi, dtype=float) - self._lo
-        self._span = np.full(family.dim, float(span.max()))  # one scale for every axis (see the docstring)
-        self._zhi = span / self._span  # Omega_0 in z: [0, zhi]
-        self.cuts: list[Hyperplane] = []
-        self._unit_n = np.zeros((0, family.dim))  # cuts in unit coordinates: n_z . z <= c_z
-        self._unit_c = np.zeros(0)
-        self._log_in = np.zeros(0)  # log(1 - eps_i)
-        self._log_out = np.zeros(0)  # log(eps_i)
-        self.silent = 0  # whole flights failed without an applied cut since the cut set last changed
-
-    # ---------------------------------------------------------------- cuts
-    def _unit(self, cut: Hyperplane) -> tuple[np.ndarray, float]:
-        n = cut.normal * self._span
-        c = cut.offset - float(cut.normal @ self._lo)
-        s = float(np.linalg.norm(n))
-        return n / s, c / s
-
-    def _append(self, cuts: list[Hyperplane]) -> None:
-        for cut in cuts:
-            n, c = self._unit(cut)
-            eps = lapse(getattr(cut, "trust", 1.0), self.base_lapse)
-            self.cuts.append(cut)
-            self._unit_n = np.vstack([self._unit_n, n])
-            self._unit_c = np.append(self._unit_c, c)
-            self._log_in = np.append(self._log_in, math.log1p(-eps))
-            self._log_out = np.append(self._log_out, math.log(eps))
-
-    def _truncate(self, m: int) -> None:
-        self.silent = 0
-        del self.cuts[m:]
-        self._unit_n, self._unit_c = self._unit_n[:m], self._unit_c[:m]
-        self._log_in, self._log_out = self._log_in[:m], self._log_out[:m]
-
-    def polytope(self) -> tuple[np.ndarray, np.ndarray]:
-        """(H, b) of Omega_0 and every cut taught (the hard polytope; it may be empty here)."""
-        h, b = self._refuser.polytope()
-        if not self.cuts:
-            return h, b
-        return (np.vstack([h, [c.normal for c in self.cuts]]),
-                np.concatenate([b, [c.offset for c in self.cuts]]))
-
-    def add_cut(self, cut: Hyperplane) -> CutOutcome:
-        return self.add_cuts([cut])[0]
-
-    def add_cuts(self, cuts: list[Hyperplane]) -> list[CutOutcome]:
-        """Apply a flight's cuts together (one posterior / centre update); a refused cut (malformed,
-        or bounding only the effort weight, as `Learner` refuses it) is left out."""
-        refusals = [self._refuser._refusal(c) for c in cuts]
-        valid = [c for c, why in zip(cuts, refusals) if why is None]
-        if valid:
-            self._append(valid)
-            self._update(len(valid))
-            self.silent = 0
-        return [CutOutcome(c, why is None, why or "applied") for c, why in zip(cuts, refusals)]
-
-    def silent_flight(self) -> None:
-        """A whole failed flight gave no applied cut (nothing seen to correct, or every press
-        filtered out): counted, see `ParticleLearner`'s explore."""
-        self.silent += 1
-
-    def restore(self, cuts: list[Hyperplane], flights: list[int] | None = None, silent: int = 0) -> list[CutOutcome]:
-        """Rebuild from a journal of applied cuts, a flight's cuts together (as `add_cuts` applied
-        them), and the count of silent flights since the cut set last changed (`silent_flight`):
-        the same theta_k to the bit. Without `flights`, one by one."""
-        if isinstance(silent, bool) or not isinstance(silent, (int, np.integer)) or silent < 0:
-            raise ValueError(f"restore: silent must be a count of flights, not {silent!r}")
-        if flights is not None and len(flights) != len(cuts):
-            raise ValueError(f"restore: {len(cuts)} cuts but {len(flights)} flight numbers")
-        self.reset()
-        outcomes: list[CutOutcome] = []
-        for _, group in itertools.groupby(zip(cuts, flights or range(len(cuts))), key=lambda cf: cf[1]):
-            outcomes += self.add_cuts([c for c, _ in group])
-        self.silent = int(silent)
-        return outcomes
-
-    def _to_theta(self, z: np.ndarray) -> np.ndarray:
-        return self._lo + self._span * z
-
-    @property
-    def theta(self) -> np.ndarray:
-        return self._to_theta(self._centre_z()).copy()
-
-    @property
-    def ellipsoid(self) -> Ellipsoid:
-        """The uncertainty as an ellipsoid around theta_k (theta coordinates)."""
-        shape_z = self._shape_z()
-        shape = self._span[:, None] * shape_z
-        shape = 0.5 * (shape @ shape.T)
-        w, v = np.linalg.eigh(shape + shape.T)
-        return Ellipsoid(self.theta, (v * np.sqrt(np.maximum(w, 0.0))) @ v.T)
-
-    @property
-    def volume(self) -> float:
-        return self.ellipsoid.volume
 
 
 class ParticleLearner(_RobustBase):
@@ -193,13 +77,22 @@ class ParticleLearner(_RobustBase):
     another summary of the same posterior: the mean after the first, then a particle drawn by a
     seed from the cut history and the count (Thompson sampling). Flying theta_k again would give
     the same plan and the same silence to the flight limit. A silence is not a cut: the posterior
-    stays, and the next cut returns theta to the estimator."""
+    stays, and the next cut returns theta to the estimator.
+
+    With unit_effort=True the effort weight is held at Omega_0's centre: it is the cost's unit.
+    The planner's optimum is the same for theta and c * theta (c > 0) wherever the region and
+    velocity penalties, the only terms of fixed weight, are inactive, so the scale of theta is
+    nearly a gauge (a session cut's normal is at median |cos| 0.07 to theta_k) and a posterior over
+    all r weights spends mass and cuts on it. On the slice the state weights are learnt in units
+    of the effort weight, as theta* is identifiable only up to that scale."""
 
     def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE,
                  n_particles: int = N_PARTICLES, move_sweeps: int = MOVE_SWEEPS, estimator: str = "mean",
-                 prior: str = "uniform", scale_floor: float = SCALE_FLOOR, explore: bool = False):
+                 prior: str = "uniform", scale_floor: float = SCALE_FLOOR, explore: bool = False,
+                 unit_effort: bool = False):
         super().__init__(family, max_effort_cosine, base_lapse)
         self.explore = bool(explore)
+        self._fixed = bool(unit_effort) & (np.asarray(family.effort) != 0)  # held at Omega_0's centre
         if prior not in ("uniform", "scale-free") or estimator not in ("mean", "median"):
             raise ValueError(f"prior {prior!r} / estimator {estimator!r}: expected uniform|scale-free, mean|median")
         self.estimator = estimator
@@ -230,6 +123,7 @@ class ParticleLearner(_RobustBase):
             theta = np.where(self._scaled, sign * a * ((1.0 + self._hi_theta / a) ** u - 1.0),
                              self._lo + self._span * u * self._zhi)
             self._z = (theta - self._lo) / self._span
+        self._z[:, self._fixed] = 0.5 * self._zhi[self._fixed]
         self._states: dict[int, np.ndarray] = {0: self._z}
 
     def _log_prior(self, z: np.ndarray) -> np.ndarray | float:
@@ -252,9 +146,17 @@ class ParticleLearner(_RobustBase):
 
     def _shape_z(self) -> np.ndarray:
         cov = np.cov(self._z.T) if self.cuts else np.diag(self._zhi ** 2 / 12.0)
+        cov[self._fixed, :] = cov[:, self._fixed] = 0.0
         r = self.family.dim
         w, v = np.linalg.eigh(cov * (r + 2))  # a uniform ellipsoid of shape E has covariance E E^T / (r + 2)
         return (v * np.sqrt(np.maximum(w, 0.0))) @ v.T
+
+    @property
+    def volume(self) -> float:
+        """The uncertainty ellipsoid's volume in the learnt weights (a held unit weight has no width)."""
+        free = ~self._fixed
+        shape, n = self.ellipsoid.shape[np.ix_(free, free)], int(free.sum())
+        return float(np.linalg.det(shape) * math.pi ** (n / 2) / math.gamma(n / 2 + 1))
 
     def _seed(self) -> int:
         """A seed from the whole cut history (bit-exact for the same cuts)."""
@@ -284,7 +186,7 @@ class ParticleLearner(_RobustBase):
             cov = np.cov(z.T) + 1e-10 * np.eye(r)
             chol = np.linalg.cholesky(cov)
             scale = (2.38 / math.sqrt(r)) * (1.0 if sweep % 2 == 0 else 0.3)
-            prop = z + scale * rng.standard_normal((n, r)) @ chol.T
+            prop = np.where(self._fixed, z, z + scale * rng.standard_normal((n, r)) @ chol.T)
             ok = np.all((prop >= 0.0) & (prop <= self._zhi), axis=1)
             inside = np.clip(prop, 0.0, self._zhi)
             lp_prop = np.where(ok, self._log_post(inside) + self._log_prior(inside), -np.inf)
@@ -376,102 +278,12 @@ class ConsensusLearner(ParticleLearner):
         return self._ell.shape / self._span[:, None]
 
 
-class SoftCentreLearner(_RobustBase):
-    """Design a: analytic centre with L1-penalised slacks (a log barrier that turns linear)."""
-
-    def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE,
-                 delta: float = SOFT_DELTA):
-        super().__init__(family, max_effort_cosine, base_lapse)
-        self.delta = float(delta)
-        self.reset()
-
-    def reset(self) -> None:
-        self._truncate(0)
-        self._z = 0.5 * self._zhi
-        self._hess = np.diag(8.0 / self._zhi ** 2)
-        self._width = np.zeros(0)
-
-    def _append(self, cuts):
-        # each cut's scale: the width of the Dikin ellipsoid along its normal when it was made
-        hinv = np.linalg.inv(self._hess)
-        super()._append(cuts)
-        n = self._unit_n[len(self._width):]
-        self._width = np.append(self._width, np.sqrt(np.einsum("ij,jk,ik->i", n, hinv, n)))
-
-    def _truncate(self, m):
-        super()._truncate(m)
-        if hasattr(self, "_width"):
-            self._width = self._width[:m]
-
-    def _deltas(self) -> np.ndarray:
-        # delta_i = 1 / (lam w_i) with w_i = (1 - eps_i) / (1 - LAPSE), relative to the cut's width
-        return self.delta * self._width * (1.0 - self.base_lapse) / np.exp(self._log_in)
-
-    def _objective(self, z: np.ndarray, delta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        zhi = self._zhi
-        if np.any(z <= 0.0) or np.any(z >= zhi):
-            return math.inf, None, None
-        f = -float(np.sum(np.log(z) + np.log(zhi - z)))
-        g = -1.0 / z + 1.0 / (zhi - z)
-        hess = np.diag(1.0 / z ** 2 + 1.0 / (zhi - z) ** 2)
-        if len(self.cuts):
-            m = self._unit_c - self._unit_n @ z
-            soft = m < delta
-            mm = np.where(soft, delta, m)
-            f += float(np.sum(np.where(soft, -np.log(delta) + 1.0 - m / delta, -np.log(mm))))
-            dpsi = np.where(soft, -1.0 / delta, -1.0 / mm)
-            d2psi = np.where(soft, 0.0, 1.0 / mm ** 2)
-            g = g - self._unit_n.T @ dpsi
-            hess = hess + (self._unit_n.T * d2psi) @ self._unit_n
-        return f, g, hess
-
-    def _update(self, n_new: int) -> None:
-        """Newton from Omega_0's centre (so theta_k depends on the cuts only)."""
-        delta = self._deltas()
-        z = 0.5 * self._zhi
-        f, g, hess = self._objective(z, delta)
-        for _ in range(100):
-            step = np.linalg.solve(hess, -g)
-            decrement = float(-g @ step)
-            if decrement < 1e-14:
-                break
-            t = 1.0
-            while True:
-                z_new = z + t * step
-                f_new, g_new, h_new = self._objective(z_new, delta)
-                if f_new <= f - 0.25 * t * decrement or t < 1e-12:
-                    break
-                t *= 0.5
-            if not math.isfinite(f_new):
-                break
-            z, f, g, hess = z_new, f_new, g_new, h_new
-        self._z, self._hess = z, hess
-
-    def _centre_z(self) -> np.ndarray:
-        return self._z
-
-    def _shape_z(self) -> np.ndarray:
-        w, v = np.linalg.eigh(self._hess)  # the Dikin ellipsoid {(z - z*)^T H (z - z*) <= 1}
-        return (v / np.sqrt(w)) @ v.T
-
-    def undo(self) -> Hyperplane | None:
-        if not self.cuts:
-            return None
-        last = self.cuts[-1]
-        self._truncate(len(self.cuts) - 1)
-        if self.cuts:
-            self._update(0)
-        else:
-            self.reset()
-        return last
-
-
 def make_learner(name: str, family: CostFamily):
     """The learner `name` of LEARNERS.
 
     "robust", the design that won on the operator population, is the particle posterior with the
     scale-free prior, lapse ROBUST_LAPSE, its coordinate-wise median as theta_k, and after a silent
-    failed flight the mean, then posterior draws (explore). "override" (the
+    failed flight the mean, then posterior draws (explore), the effort weight held as the unit. "override" (the
     cutting plane with the same-flight override, companion/core/robust_evidence.py), "consensus"
     (the maximum-volume ellipsoid on the cuts a particle posterior believes), "particles" (uniform
     prior, mean), "soft-centre" and "evidence" are the other designs measured, kept for research."""
@@ -479,12 +291,15 @@ def make_learner(name: str, family: CostFamily):
         return Learner(family)
     if name == "robust":
         return ParticleLearner(family, base_lapse=ROBUST_LAPSE, n_particles=ROBUST_PARTICLES,
-                               move_sweeps=ROBUST_SWEEPS, estimator="median", prior="scale-free", explore=True)
+                               move_sweeps=ROBUST_SWEEPS, estimator="median", prior="scale-free", explore=True,
+                               unit_effort=True)
     if name == "consensus":
         return ConsensusLearner(family)
     if name == "particles":
         return ParticleLearner(family)
     if name == "soft-centre":
+        from companion.core.robust_soft import SoftCentreLearner
+
         return SoftCentreLearner(family)
     if name in ("evidence", "override"):
         from companion.core.robust_evidence import EvidenceLearner

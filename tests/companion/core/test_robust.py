@@ -6,7 +6,9 @@ import pytest
 from companion.core.cost import cost_family
 from companion.core.hyperplane import Hyperplane
 from companion.core.learner import Learner
-from companion.core.robust import ConsensusLearner, ParticleLearner, SoftCentreLearner, lapse, make_learner
+from companion.core.robust import ConsensusLearner, ParticleLearner, make_learner
+from companion.core.robust_base import lapse
+from companion.core.robust_soft import SoftCentreLearner
 
 def _robust(fam):
     return make_learner("robust", fam)
@@ -104,7 +106,7 @@ def test_the_scale_free_prior_is_uniform_in_log_magnitude_on_the_sign_unknown_we
         assert abs(np.median(v[:, i]) - 0.5) < 0.05 and abs(np.mean(theta[:, i] > 0) - 0.5) < 0.05
     # half the prior's mass lies within a * (sqrt(1 + hi / a) - 1) = 0.27 of zero, not within 4
     assert abs(np.median(np.abs(theta[:, 0])) - a * (np.sqrt(1 + hi / a) - 1)) < 0.1
-    assert abs(np.mean(theta[:, 3]) - 0.25) < 0.02  # the one-sided effort weight stays uniform
+    np.testing.assert_array_equal(theta[:, 3], 0.25)  # the effort weight is the cost's unit, held
     np.testing.assert_array_equal(learner.theta, fam.omega0_centre)
 
 
@@ -192,4 +194,23 @@ def test_the_scale_free_prior_is_log_uniform_on_the_7d_quadratic_weights_and_uni
         assert np.all((v >= 0) & (v <= 1)) and abs(np.median(v) - 0.5) < 0.05, i
     for i in (0, 2, 4):
         assert np.all(theta[:, i] >= 0)
-    assert abs(np.mean(theta[:, 6]) - 0.25) < 0.02
+    np.testing.assert_array_equal(theta[:, 6], 0.25)  # the effort weight is the unit, held
+
+
+def test_the_robust_learner_holds_the_effort_weight_as_the_unit_and_its_volume_is_the_state_weights():
+    fam = cost_family("4d")
+    star = np.array([-0.05, 0.0, 0.03, 0.25])
+    learner = make_learner("robust", fam)
+    volumes = [learner.volume]
+    for k in range(6):
+        n = np.array([0.3, -0.2, 0.9, -0.4])  # an effort component, as the late presses' cuts have
+        n *= 1.0 if learner.theta[2] > star[2] else -1.0
+        learner.add_cuts([Hyperplane(n, float(n @ learner.theta), (k,))])
+        assert learner.theta[3] == 0.25
+        volumes.append(learner.volume)
+    assert all(np.isfinite(volumes)) and volumes[-1] > 0 and volumes[-1] < volumes[0]
+    free = ParticleLearner(fam, prior="scale-free", estimator="median")  # without the unit: effort moves
+    for k in range(6):
+        n = np.array([0.3, -0.2, 0.9, -0.4]) * (1.0 if free.theta[2] > star[2] else -1.0)
+        free.add_cuts([Hyperplane(n, float(n @ free.theta), (k,))])
+    assert free.theta[3] != 0.25
