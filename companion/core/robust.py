@@ -83,8 +83,8 @@ class ParticleLearner(_RobustBase):
     The planner's optimum is the same for theta and c * theta (c > 0) wherever the region and
     velocity penalties, the only terms of fixed weight, are inactive, so the scale of theta is
     nearly a gauge (a session cut's normal is at median |cos| 0.07 to theta_k) and a posterior over
-    all r weights spends mass and cuts on it. On the slice the state weights are learnt in units
-    of the effort weight, as theta* is identifiable only up to that scale."""
+    all r weights spends mass and cuts on it (the late operator's cuts drove the effort weight to
+    its box face). On the slice the state weights are learnt in units of the effort weight."""
 
     def __init__(self, family: CostFamily, max_effort_cosine: float = MAX_EFFORT_COSINE, base_lapse: float = LAPSE,
                  n_particles: int = N_PARTICLES, move_sweeps: int = MOVE_SWEEPS, estimator: str = "mean",

@@ -139,7 +139,7 @@ def test_that_a_planner_exception_keeps_the_flown_plan_journals_the_cuts_and_tel
     session = daemon.session
     flown = session.plan
 
-    def update_that_fails_in_the_replan(corrections):
+    def update_that_fails_in_the_replan(corrections, whole_flight=True):
         cuts, _ = session.cuts_for(session.plan, corrections)
         session.learner.add_cuts(cuts)
         raise PlannerError("qp_failed: primal infeasible")
@@ -165,7 +165,7 @@ def test_that_an_unflyable_new_plan_is_replaced_by_the_flown_one(daemon_and_stat
     session = daemon.session
     flown = session.plan
 
-    def update(corrections):
+    def update(corrections, whole_flight=True):
         x = flown.x.copy()
         if broken == "non-finite":
             x[10, 0] = math.nan
@@ -435,6 +435,27 @@ def test_that_a_restart_plans_the_next_flight_as_without_it(daemon_and_station, 
             store.close()
 
 
+def test_that_a_restart_after_a_silent_flight_resumes_the_theta_flown_after_it(daemon_and_station):
+    """Flight 2 flown whole without a press: the robust learner's next theta is another summary
+    of its posterior (journaled as a silent flight); a restart resumes that theta to the bit."""
+    daemon, _ = daemon_and_station
+    session = daemon.session
+    daemon.update.decide(1)
+    median = session.theta
+    plan = session.plan
+    daemon.store.begin_flight(2, plan.theta, session.learner.volume, 1, plan.status, plan.ok, plan.x, plan.u)
+    daemon.store.end_flight(2, "flown", None, None, None, False)
+    daemon.update.decide(2)
+    assert daemon.store.silent_flights() == 1 and session.learner.silent == 1
+    assert session.theta.tobytes() != median.tobytes()
+    again = _restarted(daemon)
+    try:
+        assert again.update.resume() == 3
+        assert again.session.theta.tobytes() == session.theta.tobytes()
+    finally:
+        _close(again)
+
+
 @pytest.mark.parametrize("plan_u", [None, "[[1, 2], [3]]", "[1, 2, 3]", "[[1e9, 1e9, 1e9, 1e9]]"])
 def test_that_an_interrupted_flight_without_a_usable_plan_has_its_presses_rejected_not_lost(
         daemon_and_station, plan_u):
@@ -700,7 +721,7 @@ def test_that_a_restart_after_the_sessions_end_only_returns_and_lands(daemon_and
     loop._at_start_ready = lambda: True
     loop.fly_flight = lambda k: flown.append(k) or daemon.session.check()
     loop.ensure_at_start = lambda k: None
-    loop.update.decide = lambda k: None
+    loop.update.decide = lambda k, whole_flight=True: None
     loop.fly_return = lambda: None
     loop.settings = dataclasses.replace(loop.settings, max_flights=2)
     loop.station.alive = lambda: True
