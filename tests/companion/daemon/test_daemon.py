@@ -435,6 +435,23 @@ def test_that_a_restart_plans_the_next_flight_as_without_it(daemon_and_station, 
             store.close()
 
 
+def test_that_a_silent_flight_whose_update_fails_is_still_told_to_the_learner_as_journaled(daemon_and_station):
+    from companion.core.planner import PlannerError
+
+    daemon, _ = daemon_and_station
+    session = daemon.session
+    daemon.store.end_flight(1, "flown", None, None, None, False)
+    for p in daemon.store.presses(flight=1):  # flight 1 without its press: nothing to cut
+        daemon.store.db.execute("DELETE FROM presses WHERE seq = ?", (p.seq,))
+
+    def update_that_fails_before_any_cut(corrections, whole_flight=True):
+        raise PlannerError("qp_failed: primal infeasible")
+
+    session.update = update_that_fails_before_any_cut
+    daemon.update.decide(1)
+    assert daemon.store.silent_flights() == 1 and session.learner.silent == 1
+
+
 def test_that_a_restart_after_a_silent_flight_resumes_the_theta_flown_after_it(daemon_and_station):
     """Flight 2 flown whole without a press: the robust learner's next theta is another summary
     of its posterior (journaled as a silent flight); a restart resumes that theta to the bit."""
