@@ -154,9 +154,8 @@ class ParticleLearner(_RobustBase):
     @property
     def volume(self) -> float:
         """The uncertainty ellipsoid's volume in the learnt weights (a held unit weight has no width)."""
-        free = ~self._fixed
-        shape, n = self.ellipsoid.shape[np.ix_(free, free)], int(free.sum())
-        return float(np.linalg.det(shape) * math.pi ** (n / 2) / math.gamma(n / 2 + 1))
+        free, e = ~self._fixed, self.ellipsoid
+        return Ellipsoid(e.centre[free], e.shape[np.ix_(free, free)]).volume
 
     def _seed(self) -> int:
         """A seed from the whole cut history (bit-exact for the same cuts)."""

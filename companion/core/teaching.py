@@ -98,11 +98,14 @@ class TeachingSession:
         session), move theta, re-plan. A whole flight without an applied cut is told to the learner
         (`silent_flight`); a flight cut short is not, its silence says nothing of the plan's end."""
         t0 = time.perf_counter()
-        cuts, skipped = self.cuts_for(self.plan, corrections)
-        t1 = time.perf_counter()
-        outcomes = skipped + self.learner.add_cuts(cuts)
-        if whole_flight and not any(o.accepted for o in outcomes):
-            self.learner.silent_flight()
+        n_cuts = len(self.learner.cuts)
+        try:
+            cuts, skipped = self.cuts_for(self.plan, corrections)
+            t1 = time.perf_counter()
+            outcomes = skipped + self.learner.add_cuts(cuts)
+        finally:  # also where the cuts fail: the learner hears of the silence the journal records
+            if whole_flight and len(self.learner.cuts) == n_cuts:
+                self.learner.silent_flight()
         t2 = time.perf_counter()
         self.plan = self.planner.solve(self.learner.theta)
         t3 = time.perf_counter()

@@ -76,7 +76,6 @@ class Update:
         plan_before = self.session.plan
         theta_at = plan_before.theta
         n_cuts = len(self.session.learner.cuts)
-        told = getattr(self.session.learner, "silent", None)  # the robust learners' silent count
         try:
             outcomes, timing = self.session.update(corrections, whole_flight)
             log.info("update: %d corrections, %.0f ms", len(corrections), timing.iteration_ms)
@@ -91,8 +90,6 @@ class Update:
                 out.say(SEV_WARNING, f"cut rejected: {o.reason}"[:50])
         self.session.plan = self._good_plan(self.session.plan, plan_before)
         silent = whole_flight and not any(o.accepted for o in outcomes)
-        if silent and getattr(self.session.learner, "silent", None) == told:  # update failed before telling it
-            self.session.learner.silent_flight()
         self.store.decide_flight(k, rows, cut_rows, theta_at, silent=silent)
         out.publish_theta()
 

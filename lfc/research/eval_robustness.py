@@ -35,7 +35,14 @@ MAX_FLIGHTS = 20
 EQ6_PRESSES = 3
 SIM_TEACHERS = ("sim", "rulefree", "altslips", "independent", "late", "early")
 EQ6_ROWS = (("eq6", 0.0), ("eq6", 0.1), ("eq6", 0.2), ("eq6-planted", 0.0))
-ROWS = SIM_TEACHERS + tuple(f"eq6-flip-{flip:g}" if name == "eq6" else name for name, flip in EQ6_ROWS)
+
+
+def _row(teacher: str, eq6_flip: float) -> str:
+    """A grid row's name: the teacher, or "eq6-flip-P" for the eq6 teacher reversing a share P."""
+    return f"eq6-flip-{eq6_flip:g}" if teacher == "eq6" else teacher
+
+
+ROWS = SIM_TEACHERS + tuple(_row(name, flip) for name, flip in EQ6_ROWS)
 
 
 @dataclass(frozen=True)
@@ -49,7 +56,7 @@ class Task:
 
 
 def row_name(task: Task) -> str:
-    return f"eq6-flip-{task.eq6_flip:g}" if task.teacher == "eq6" else task.teacher
+    return _row(task.teacher, task.eq6_flip)
 
 
 def run_task(task: Task) -> dict:
@@ -74,7 +81,7 @@ def grid(seeds, teachers, learners, costs, slips) -> list[Task]:
                 if t in SIM_TEACHERS:
                     tasks += [Task(t, s, 0.0, learner, cost, seed) for s in slips for seed in seeds]
                 for name, flip in EQ6_ROWS:
-                    if t == name == "eq6-planted" or (name == "eq6" and t == f"eq6-flip-{flip:g}"):
+                    if t == _row(name, flip):
                         tasks += [Task(name, None, flip, learner, cost, seed) for seed in seeds]
     return tasks
 

@@ -444,10 +444,10 @@ def test_that_a_silent_flight_whose_update_fails_is_still_told_to_the_learner_as
     for p in daemon.store.presses(flight=1):  # flight 1 without its press: nothing to cut
         daemon.store.db.execute("DELETE FROM presses WHERE seq = ?", (p.seq,))
 
-    def update_that_fails_before_any_cut(corrections, whole_flight=True):
+    def cuts_that_fail(plan, corrections):
         raise PlannerError("qp_failed: primal infeasible")
 
-    session.update = update_that_fails_before_any_cut
+    session.cuts_for = cuts_that_fail  # the update fails before any cut
     daemon.update.decide(1)
     assert daemon.store.silent_flights() == 1 and session.learner.silent == 1
 
